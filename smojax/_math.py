@@ -1,0 +1,81 @@
+"""Element-wise nonlinearities of the paper, written to be NaN- and gradient-safe.
+
+* ``spow(x, a)`` is the paper's ``[x]^a = |x|^a sgn(x)``. A plain ``x ** (17/23)``
+  is NaN for negative ``x`` in floating point, and the derivative of ``|x|^a``
+  (``a < 1``) is infinite at 0; here the value at 0 is 0 and its gradient is 0.
+* ``ssign(x, mu, exact)`` is the smooth sign ``x / (|x| + mu)`` of Remark 6, or the
+  exact signum.
+* ``phi`` / ``phi_prime`` are the singularity-free power (19) and its derivative (27).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def _safe_abs(x):
+    """|x| with 0 replaced by 1 (for use inside ``where`` branches)."""
+    nz = x != 0
+    return nz, jnp.where(nz, jnp.abs(x), jnp.ones_like(x))
+
+
+def spow(x, a):
+    """Sign-preserving power ``|x|^a sgn(x)``; 0 at 0 with a zero gradient there.
+
+    Args:
+      x: array, any shape.
+      a: exponent (scalar or broadcastable), any real value > 0.
+    """
+    nz, ax = _safe_abs(x)
+    return jnp.where(nz, jnp.sign(x) * ax**a, jnp.zeros_like(x))
+
+
+def apow_gain(x, a, floor):
+    """The frozen gain ``|x|^(a-1)`` such that ``spow(x, a) == gain * x``.
+
+    Used by the semi-implicit integrator to treat ``[x]^a`` (``a < 1``) implicitly.
+    ``|x|`` is floored at ``floor`` so the gain stays finite.
+    """
+    return jnp.maximum(jnp.abs(x), floor) ** (a - 1.0)
+
+
+def ssign(x, mu, exact: bool = False):
+    """Smooth sign ``x / (|x| + mu)`` (Remark 6), or ``sign(x)`` when ``exact``."""
+    if exact:
+        return jnp.sign(x)
+    return x / (jnp.abs(x) + mu)
+
+
+def ssign_gain(x, mu, exact: bool, floor):
+    """Frozen gain ``1 / (|x| + mu)`` such that ``ssign(x) == gain * x``."""
+    if exact:
+        return 1.0 / jnp.maximum(jnp.abs(x), floor)
+    return 1.0 / (jnp.abs(x) + mu)
+
+
+def _iotas(sigma, lam):
+    iota1 = (2.0 - sigma) * lam ** (sigma - 1.0)
+    iota2 = (sigma - 1.0) * lam ** (sigma - 2.0)
+    return iota1, iota2
+
+
+def phi(x, sigma, lam):
+    """Eq. (19): ``[x]^sigma`` for ``|x| >= lam``, a C1 quadratic blend inside.
+
+    Args:
+      x: array.
+      sigma: exponent in (0, 1).
+      lam: blend half-width ``lambda > 0`` (same unit as ``x``).
+    """
+    iota1, iota2 = _iotas(sigma, lam)
+    inner = iota1 * x + iota2 * x * jnp.abs(x)
+    outer_x = jnp.where(jnp.abs(x) >= lam, x, lam * jnp.ones_like(x))
+    return jnp.where(jnp.abs(x) >= lam, spow(outer_x, sigma), inner)
+
+
+def phi_prime(x, sigma, lam):
+    """Eq. (27): derivative of :func:`phi`, finite everywhere."""
+    iota1, iota2 = _iotas(sigma, lam)
+    ax = jnp.abs(x)
+    outer_x = jnp.where(ax >= lam, ax, lam * jnp.ones_like(x))
+    return jnp.where(ax >= lam, sigma * outer_x ** (sigma - 1.0), iota1 + 2.0 * iota2 * ax)

@@ -1,0 +1,59 @@
+"""Array aliases, per-setting status codes and dtype policy.
+
+Shapes are written in the aliases' docstrings: ``Pair`` arrays carry a leading
+axis of size 2 that indexes the robots ``[local, remote]``; ``PairVec`` arrays are
+``(2, 2)`` = ``(robot, joint)`` or ``(robot, task coordinate)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+Scalar = Any  # 0-d array or python float
+Pair = Array  # (2,): one value per robot [local, remote]
+PairVec = Array  # (2, 2): (robot, joint) or (robot, task coordinate)
+PairMat = Array  # (2, 2, 2): (robot, row, column)
+
+# Per-setting status codes, carried through a scan and reported per setting.
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_DIVERGED = 2
+STATUS_NAMES = {STATUS_OK: "ok", STATUS_NONFINITE: "nonfinite", STATUS_DIVERGED: "diverged"}
+
+DTYPES = ("float64", "float32")
+
+
+def resolve_dtype(name: str) -> jnp.dtype:
+    """Return the JAX dtype for ``name``, failing clearly if f64 is not enabled.
+
+    Library code never flips ``jax_enable_x64``; the CLI and the tests do.
+
+    Args:
+      name: ``"float64"`` or ``"float32"``.
+
+    Raises:
+      ValueError: for an unknown name, or for ``"float64"`` without x64 enabled.
+    """
+    if name not in DTYPES:
+        raise ValueError(f"dtype: got {name!r}; allowed: {', '.join(DTYPES)}")
+    if name == "float64" and not jax.config.jax_enable_x64:
+        raise ValueError(
+            "dtype: 'float64' was requested but JAX x64 mode is off; call "
+            "jax.config.update('jax_enable_x64', True) at program start (the smojax "
+            "CLI does this) or ask for dtype='float32'"
+        )
+    return jnp.dtype(name)
+
+
+def cast_tree(tree: Any, dtype: jnp.dtype) -> Any:
+    """Cast every floating leaf of ``tree`` to ``dtype`` (other leaves untouched)."""
+
+    def _cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(_cast, tree)

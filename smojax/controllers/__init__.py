@@ -1,0 +1,5 @@
+"""Controllers: each module has a gains PyTree, ``init`` and ``torque`` of one signature."""
+
+from smojax.controllers import smobc_joint, smobc_task
+
+__all__ = ["smobc_joint", "smobc_task"]

@@ -1,0 +1,108 @@
+"""Joint-space SMOBC, eqs. (19)-(24), in three named variants.
+
+The observer compensation ``Theta_r`` is added by the step (it is the stiff term
+the semi-implicit integrator handles); a controller returns the rest of the torque.
+With ``e_a = q_b - q_a`` and ``sigma = p2/q2``:
+
+``"passive"`` (default; docs/paper-notes.md, J6)
+    Reference velocity without the other robot's velocity feed-forward::
+
+        qhat_i = k1 Phi(e_i),   s_i = qhat_i - qd_i,   dqhat_i/dt = k1 Phi'(e_i) de_i/dt
+        tau_i  = H_i dqhat_i/dt + C_i qhat_i + k3 [s_i]^sigma + k2 e_i  (+ Theta_r)
+
+    ``dqhat/dt`` contains velocities only, so the law is explicit. With exact
+    ``Theta_r`` the closed loop is ``H s' + C s + k3 [s]^sigma + k2 e = 0`` and
+    ``V = sum_i s_i^T H_i s_i / 2 + k2 |e_a|^2 / 2`` has
+    ``dV/dt = -sum_i (k3 s_i^T [s_i]^sigma + k1 k2 e_i^T Phi(e_i)) <= 0`` (Property 2).
+
+``"feedforward"``
+    Keeps the printed mutual feed-forward ``qhat_a = qd_b + k1 Phi(e_a)`` and drops
+    the acceleration ``qdd_b`` from ``dqhat/dt``; spring ``+k2 e``.
+
+``"printed"``
+    (21)-(24) as printed: the algebraic loop solved exactly,
+    ``qhat_a = ((k2 + 1) qd_a - qd_b - k1 Phi(e_a)) / k2``; ``dqhat/dt`` realised
+    causally by a first-order filtered derivative (time constant ``Tf``, the
+    controller state); spring ``-k2 e``. It is expected to diverge and end with a
+    non-ok status (docs/paper-notes.md, J6).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from smojax._math import phi, phi_prime, spow
+from smojax._types import Array
+from smojax.controllers._common import matvec, other
+from smojax.state import Measurements
+
+VARIANTS = ("passive", "feedforward", "printed")
+
+
+class JointGains(NamedTuple):
+    """Joint-space controller gains; per-robot leaves have shape (2,).
+
+    Attributes:
+      k1: reference gain [rad^(1-sigma2)/s]. k2: spring [N m/rad]. k3: damping gain.
+      sigma2: exponent ``p2/q2`` in (0, 1). lam: ``lambda`` of Phi (19) [rad].
+      Tf: derivative-filter time constant of the ``"printed"`` variant [s].
+    """
+
+    k1: Array
+    k2: Array
+    k3: Array
+    sigma2: Array
+    lam: Array
+    Tf: Array
+
+
+def paper_gains() -> JointGains:
+    """Section 4.1's k1 = 0.05, k2 = 6, k3 = 4, p2/q2 = 17/47; lambda = 0.01 rad, Tf = 1 ms (smojax's)."""
+    return JointGains(
+        jnp.full(2, 0.05), jnp.full(2, 6.0), jnp.full(2, 4.0), jnp.asarray(17.0 / 47.0), jnp.asarray(0.01), jnp.asarray(1e-3)
+    )
+
+
+def _printed_qhat(g: JointGains, m: Measurements) -> Array:
+    e = other(m.q) - m.q
+    k1, k2 = g.k1[:, None], g.k2[:, None]
+    return ((k2 + 1.0) * m.qd - other(m.qd) - k1 * phi(e, g.sigma2, g.lam)) / k2
+
+
+def init(g: JointGains, m: Measurements, variant: str) -> Array:
+    """Controller state: the derivative-filter state (2, 2) (used by ``"printed"``)."""
+    if variant == "printed":
+        return _printed_qhat(g, m)
+    return jnp.zeros_like(m.q)
+
+
+def torque(g: JointGains, m: Measurements, z: Array, variant: str) -> tuple[Array, Array]:
+    """Control torque without ``Theta_r`` and the controller-state derivative.
+
+    Returns:
+      ``(tau, dz/dt)``, both (2, 2).
+    """
+    e = other(m.q) - m.q
+    ed = other(m.qd) - m.qd
+    k1, k2, k3 = g.k1[:, None], g.k2[:, None], g.k3[:, None]
+    dz = jnp.zeros_like(z)
+    if variant == "passive":
+        qhat = k1 * phi(e, g.sigma2, g.lam)
+        qhat_dot = k1 * phi_prime(e, g.sigma2, g.lam) * ed
+        spring = k2 * e
+    elif variant == "feedforward":
+        qhat = other(m.qd) + k1 * phi(e, g.sigma2, g.lam)
+        qhat_dot = k1 * phi_prime(e, g.sigma2, g.lam) * ed
+        spring = k2 * e
+    elif variant == "printed":
+        qhat = _printed_qhat(g, m)
+        qhat_dot = (qhat - z) / g.Tf
+        dz = qhat_dot
+        spring = -k2 * e
+    else:
+        raise ValueError(f"smobc_joint variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
+    s = qhat - m.qd
+    tau = matvec(m.H, qhat_dot) + matvec(m.C, qhat) + k3 * spow(s, g.sigma2) + spring
+    return tau, dz

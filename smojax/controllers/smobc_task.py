@@ -1,0 +1,125 @@
+"""Task-space SMOBC, eqs. (46)-(51), in three named variants.
+
+With ``eps_a = X_b - X_a``, ``sigma = p4/q4``, the kinematic-observer injection
+``w_i`` (an estimate of ``Delta J_i qd_i``, see :mod:`smojax.observers`) and its
+velocity estimate ``vhat_i = Jbar_i qd_i + w_i``:
+
+``"passive"`` (default; docs/paper-notes.md, T10-T11)
+    ::
+
+        Xr_i   = k4c Phi(eps_i)                    (task reference velocity)
+        qhat_i = Jbar_i^+ (Xr_i - w_i),            S_i = qd_i - qhat_i
+        dqhat_i/dt = d(Jbar_i^+)/dt (Xr_i - w_i) + Jbar_i^+ k4c Phi'(eps_i) (vhat_j - vhat_i)
+        tau_i  = -k5 [S_i]^sigma + H_i dqhat_i/dt + C_i qhat_i + k6 Jbar_i^T eps_i  (+ Theta_r)
+
+    ``Jbar^+`` is the damped-least-squares inverse (damping ``rho``; exact inverse
+    for ``rho = 0``). ``dw/dt`` (which holds ``qdd``) is dropped from
+    ``dqhat/dt``. With exact ``Theta_r`` and ``w = Delta J qd``,
+    ``V = sum_i S_i^T H_i S_i / 2 + k6 |eps_a|^2 / 2`` has
+    ``dV/dt = -sum_i (k5 S_i^T [S_i]^sigma + k6 k4c eps_i^T Phi(eps_i))``.
+
+``"mutual"``
+    The typo-corrected printed law: ``qhat_a = Jbar_a^+ (vhat_b + k4c Phi(eps_a) - w_a)``
+    (other robot's estimate, ``+c4`` sign, ``Jbar^T eps``); ``dqhat/dt`` as in
+    ``"passive"`` (the terms holding ``qdd_b`` and ``dw/dt`` dropped). Its common
+    mode is undamped (both references contain each other's velocity).
+
+``"printed"``
+    (48)-(51) as printed: own ``vhat_a``, ``-c4 |qd| sgn(Xtilde)``, the observer's
+    ``k4`` as the control gain, ``Jbar eps`` (no transpose), filtered derivative.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from smojax._math import phi, phi_prime, spow, ssign
+from smojax._types import Array
+from smojax.controllers._common import dls_inverse, inv_dot, matvec, other, transpose
+from smojax.observers import KinObsGains
+from smojax.state import Measurements
+
+VARIANTS = ("passive", "mutual", "printed")
+
+
+class TaskGains(NamedTuple):
+    """Task-space controller gains; per-robot leaves have shape (2,).
+
+    Attributes:
+      k4c: reference-velocity gain of (48)-(49) [m^(1-sigma4)/s].
+      k5: velocity-error gain of (51) [N m (s/rad)^sigma4]. k6: task spring [N/m]
+      (1 in the printed law). sigma4: ``p4/q4`` in (0, 1). lam: ``lambda`` of Phi [m].
+      rho: damped-least-squares damping of the Jacobian inverse [m].
+      Tf: derivative-filter time constant of ``"printed"`` [s].
+    """
+
+    k4c: Array
+    k5: Array
+    k6: Array
+    sigma4: Array
+    lam: Array
+    rho: Array
+    Tf: Array
+
+
+def default_gains() -> TaskGains:
+    """smojax's task gains (the paper gives none): k4c = 1, k5 = 20, k6 = 1, 3/5, 1 cm, rho = 1e-3 m."""
+    return TaskGains(
+        jnp.full(2, 1.0),
+        jnp.full(2, 20.0),
+        jnp.full(2, 1.0),
+        jnp.asarray(3.0 / 5.0),
+        jnp.asarray(0.01),
+        jnp.asarray(1e-3),
+        jnp.asarray(1e-3),
+    )
+
+
+def _reference(g: TaskGains, kobs: KinObsGains, m: Measurements, variant: str, exact_sign: bool):
+    eps = other(m.x) - m.x
+    jinv = dls_inverse(m.jbar, g.rho)
+    if variant == "passive":
+        k = g.k4c[:, None]
+        w = k * phi(eps, g.sigma4, g.lam) - m.kin_inj
+    elif variant == "mutual":
+        k = g.k4c[:, None]
+        w = other(m.xhat_dot) + k * phi(eps, g.sigma4, g.lam) - m.kin_inj
+    elif variant == "printed":
+        k = kobs.k4[:, None]
+        sw = kobs.c4[:, None] * m.qd_norm[:, None] * ssign(m.xtilde, kobs.mu, exact_sign)
+        w = m.xhat_dot + k * phi(eps, g.sigma4, g.lam) - sw
+    else:
+        raise ValueError(f"smobc_task variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
+    return eps, jinv, w, k
+
+
+def init(g: TaskGains, kobs: KinObsGains, m: Measurements, variant: str, exact_sign: bool = False) -> Array:
+    """Controller state: the derivative-filter state (2, 2) (used by the filtered variants)."""
+    if variant in ("passive", "mutual"):
+        return jnp.zeros_like(m.q)
+    _, jinv, w, _ = _reference(g, kobs, m, variant, exact_sign)
+    return matvec(jinv, w)
+
+
+def torque(
+    g: TaskGains, kobs: KinObsGains, m: Measurements, z: Array, variant: str, exact_sign: bool = False
+) -> tuple[Array, Array]:
+    """Control torque without ``Theta_r`` and the controller-state derivative, (2, 2) each."""
+    eps, jinv, w, k = _reference(g, kobs, m, variant, exact_sign)
+    qhat = matvec(jinv, w)
+    dz = jnp.zeros_like(z)
+    if variant in ("passive", "mutual"):
+        eps_dot = other(m.xhat_dot) - m.xhat_dot
+        qhat_dot = matvec(inv_dot(jinv, m.jbar_dot), w) + matvec(jinv, k * phi_prime(eps, g.sigma4, g.lam) * eps_dot)
+    else:
+        qhat_dot = (qhat - z) / g.Tf
+        dz = qhat_dot
+    S = m.qd - qhat
+    if variant == "printed":
+        spring = matvec(m.jbar, eps)
+    else:
+        spring = g.k6[:, None] * matvec(transpose(m.jbar), eps)
+    tau = -g.k5[:, None] * spow(S, g.sigma4) + matvec(m.H, qhat_dot) + matvec(m.C, qhat) + spring
+    return tau, dz

@@ -1,0 +1,206 @@
+"""Metrics accumulated inside the scan (no trajectory needed) and their finalisers.
+
+Error signals: the task error ``|eps_a| = |X_b - X_a|`` (reported in mm) and the
+joint error ``|e_a| = |q_b - q_a|`` (rad), Euclidean norms over the two coordinates.
+Samples are taken at ``t_k = k dt``, ``k = 0 .. N-1`` (before each step).
+
+Settling: the band is ``max(abs_band, rel * |err(0)|)``; the settling time is the
+time of the first sample after the *last* sample outside the band (``inf`` when
+the final sample is still outside). The steady-state mean is the mean error over
+the samples after settling, computed exactly in one pass by snapshotting the
+running sum whenever the error leaves the band (NaN when not settled).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from smojax._types import Array
+from smojax.state import Diagnostics
+
+
+class Bands(NamedTuple):
+    """Metric settings (array leaves, sweepable).
+
+    Attributes:
+      task_abs_mm: absolute task settling band [mm]. joint_abs_rad: joint band [rad].
+      rel: relative band, a fraction of the initial error [-].
+      t_obs: observer-error metrics are taken over ``t >= t_obs`` [s].
+      qd_max: a setting is ``diverged`` once any ``|qd|`` exceeds this [rad/s].
+    """
+
+    task_abs_mm: Array
+    joint_abs_rad: Array
+    rel: Array
+    t_obs: Array
+    qd_max: Array
+
+
+def default_bands() -> Bands:
+    return Bands(jnp.asarray(1.0), jnp.asarray(1e-3), jnp.asarray(0.0), jnp.asarray(1.0), jnp.asarray(200.0))
+
+
+class ErrAcc(NamedTuple):
+    e0: Array
+    total: Array
+    comp: Array
+    iae: Array
+    itae: Array
+    peak: Array
+    last_out: Array
+    total_at_out: Array
+    comp_at_out: Array
+    final: Array
+
+
+class Acc(NamedTuple):
+    n: Array
+    task: ErrAcc
+    joint: ErrAcc
+    obs_sum: Array
+    obs_n: Array
+    obs_max: Array
+    kin_sum: Array
+    kin_max: Array
+    effort: Array
+    tv: Array
+    tau_prev: Array
+
+
+class Metrics(NamedTuple):
+    """Finalised metrics of one run (units in the names).
+
+    ``eps_*`` are task-space, ``e_*`` joint-space; ``t_settle_s`` is the settling
+    time of the controller's own space (joint for ``smobc_joint``, task otherwise).
+    ``eps_d_x_mm``/``eps_d_y_mm`` are the per-coordinate means of (71).
+    """
+
+    eps_d_mm: Array
+    eps_d_x_mm: Array
+    eps_d_y_mm: Array
+    eps_ss_mm: Array
+    eps_ss_x_mm: Array
+    eps_ss_y_mm: Array
+    eps_final_mm: Array
+    eps_peak_mm: Array
+    iae_task_mm_s: Array
+    itae_task_mm_s2: Array
+    t_settle_task_s: Array
+    e_d_rad: Array
+    e_ss_rad: Array
+    e_final_rad: Array
+    e_peak_rad: Array
+    iae_joint_rad_s: Array
+    itae_joint_rad_s2: Array
+    t_settle_joint_s: Array
+    t_settle_s: Array
+    obs_err_mean_Nm: Array
+    obs_err_max_Nm: Array
+    xtilde_mean_mm: Array
+    xtilde_max_mm: Array
+    effort_N2m2s: Array
+    tv_tau_Nm: Array
+
+
+def _err_init(dtype) -> ErrAcc:
+    z = jnp.zeros((), dtype)
+    return ErrAcc(z, z, jnp.zeros(2, dtype), z, z, z, jnp.zeros((), jnp.int32), z, jnp.zeros(2, dtype), z)
+
+
+def init(dtype) -> Acc:
+    z = jnp.zeros((), dtype)
+    return Acc(jnp.zeros((), jnp.int32), _err_init(dtype), _err_init(dtype), z, z, z, z, z, z, z, jnp.zeros((2, 2), dtype))
+
+
+def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel) -> ErrAcc:
+    err = jnp.sqrt(vec @ vec)
+    comp = jnp.abs(vec)
+    e0 = jnp.where(n == 0, err, a.e0)
+    band = jnp.maximum(abs_band, rel * e0)
+    total = a.total + err
+    comp_t = a.comp + comp
+    out = err > band
+    return ErrAcc(
+        e0=e0,
+        total=total,
+        comp=comp_t,
+        iae=a.iae + err * dt,
+        itae=a.itae + t * err * dt,
+        peak=jnp.maximum(a.peak, err),
+        last_out=jnp.where(out, n + 1, a.last_out),
+        total_at_out=jnp.where(out, total, a.total_at_out),
+        comp_at_out=jnp.where(out, comp_t, a.comp_at_out),
+        final=err,
+    )
+
+
+def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
+    """Fold the diagnostics of one sample (time ``t``) into the accumulator."""
+    n = acc.n
+    task = _err_update(acc.task, d.eps[0] * 1e3, n, t, dt, bands.task_abs_mm, bands.rel)
+    joint = _err_update(acc.joint, d.e[0], n, t, dt, bands.joint_abs_rad, bands.rel)
+    late = t >= bands.t_obs
+    obs = jnp.max(jnp.sqrt(jnp.sum(d.theta_err**2, axis=-1)))
+    kin = jnp.max(jnp.sqrt(jnp.sum(d.xtilde**2, axis=-1))) * 1e3
+    zero = jnp.zeros_like(obs)
+    dtau = jnp.where(n > 0, jnp.sum(jnp.abs(d.tau - acc.tau_prev)), zero)
+    return Acc(
+        n=n + 1,
+        task=task,
+        joint=joint,
+        obs_sum=acc.obs_sum + jnp.where(late, obs, zero),
+        obs_n=acc.obs_n + jnp.where(late, 1.0, 0.0).astype(obs.dtype),
+        obs_max=jnp.maximum(acc.obs_max, jnp.where(late, obs, zero)),
+        kin_sum=acc.kin_sum + jnp.where(late, kin, zero),
+        kin_max=jnp.maximum(acc.kin_max, jnp.where(late, kin, zero)),
+        effort=acc.effort + jnp.sum(d.tau**2) * dt,
+        tv=acc.tv + dtau,
+        tau_prev=d.tau,
+    )
+
+
+def _err_final(a: ErrAcc, n, dt):
+    nf = jnp.maximum(n, 1).astype(a.total.dtype)
+    settled = a.last_out < n
+    t_settle = jnp.where(settled, a.last_out.astype(a.total.dtype) * dt, jnp.inf)
+    n_ss = jnp.maximum(n - a.last_out, 1).astype(a.total.dtype)
+    ss = jnp.where(settled, (a.total - a.total_at_out) / n_ss, jnp.nan)
+    ss_comp = jnp.where(settled, (a.comp - a.comp_at_out) / n_ss, jnp.nan)
+    return a.total / nf, a.comp / nf, ss, ss_comp, t_settle
+
+
+def finalize(acc: Acc, dt, primary: str) -> Metrics:
+    """Metrics from the accumulator; ``primary`` is ``"task"`` or ``"joint"``."""
+    n = acc.n
+    td, tcomp, tss, tss_comp, tt = _err_final(acc.task, n, dt)
+    jd, _, jss, _, jt = _err_final(acc.joint, n, dt)
+    obs_n = jnp.maximum(acc.obs_n, 1.0)
+    return Metrics(
+        eps_d_mm=td,
+        eps_d_x_mm=tcomp[0],
+        eps_d_y_mm=tcomp[1],
+        eps_ss_mm=tss,
+        eps_ss_x_mm=tss_comp[0],
+        eps_ss_y_mm=tss_comp[1],
+        eps_final_mm=acc.task.final,
+        eps_peak_mm=acc.task.peak,
+        iae_task_mm_s=acc.task.iae,
+        itae_task_mm_s2=acc.task.itae,
+        t_settle_task_s=tt,
+        e_d_rad=jd,
+        e_ss_rad=jss,
+        e_final_rad=acc.joint.final,
+        e_peak_rad=acc.joint.peak,
+        iae_joint_rad_s=acc.joint.iae,
+        itae_joint_rad_s2=acc.joint.itae,
+        t_settle_joint_s=jt,
+        t_settle_s=jt if primary == "joint" else tt,
+        obs_err_mean_Nm=acc.obs_sum / obs_n,
+        obs_err_max_Nm=acc.obs_max,
+        xtilde_mean_mm=acc.kin_sum / obs_n,
+        xtilde_max_mm=acc.kin_max,
+        effort_N2m2s=acc.effort,
+        tv_tau_Nm=acc.tv,
+    )

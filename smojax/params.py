@@ -1,0 +1,159 @@
+"""The parameter PyTree of one setting and the static simulation configuration.
+
+Everything that can be swept, perturbed or tuned is an array leaf of
+:class:`Params`; everything that changes shapes or branches (controller, variant,
+integrator, dt, horizon, model forms, dtype) is a field of the frozen, hashable
+:class:`SimConfig`, passed to ``jit`` as a static argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from smojax._types import DTYPES, Array
+from smojax.controllers import smobc_joint, smobc_task
+from smojax.metrics import Bands, default_bands
+from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
+from smojax.observers import KinObsGains, SMOGains, default_kobs_gains, paper_smo_gains
+from smojax.robots import Robot, paper_robots, stack_pair
+from smojax.uncertainty import (
+    HumanForce,
+    ThetaScenario,
+    Uncertainty,
+    Wall,
+    default_uncertainty,
+    no_human_force,
+    no_theta,
+    no_wall,
+)
+
+CONTROLLERS = {"smobc_joint": smobc_joint.VARIANTS, "smobc_task": smobc_task.VARIANTS}
+INTEGRATORS = ("euler", "rk4", "semi_implicit")
+SIGNS = ("smooth", "exact")
+
+
+class InitialState(NamedTuple):
+    """Initial joint positions [rad] and velocities [rad/s], each (2, 2) = (robot, joint)."""
+
+    q0: Array
+    qd0: Array
+
+
+class Params(NamedTuple):
+    """All array parameters of one setting.
+
+    Attributes:
+      robot: the robot pair (leaves with a leading axis of 2), Table 1 + bases.
+      unc: model uncertainty. theta: S1/S2 lumped-torque term.
+      human: operator force on the local robot. wall: remote environment.
+      smo: dynamics-observer gains. kobs: kinematic-observer gains.
+      joint: joint-space controller gains. task: task-space controller gains.
+      init: initial state. bands: metric bands and divergence limit.
+    """
+
+    robot: Robot
+    unc: Uncertainty
+    theta: ThetaScenario
+    human: HumanForce
+    wall: Wall
+    smo: SMOGains
+    kobs: KinObsGains
+    joint: smobc_joint.JointGains
+    task: smobc_task.TaskGains
+    init: InitialState
+    bands: Bands
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static configuration of a simulation (hashable; a change recompiles).
+
+    Attributes:
+      controller: ``"smobc_joint"`` or ``"smobc_task"``.
+      variant: controller variant (see the controller modules); ``"passive"`` is the default.
+      integrator: ``"semi_implicit"`` (default), ``"rk4"`` or ``"euler"``.
+      dt: step [s]. horizon: simulated time [s]; ``horizon / dt`` must be an integer.
+      save_every: keep every k-th sample of the trajectory, or ``None`` for none.
+      coriolis: the controller's/observer's C factorisation, ``"christoffel"`` or ``"printed"``.
+      gravity: the plant's gravity, ``"printed"`` or ``"physical"``.
+      sign: ``"smooth"`` (``x/(|x|+mu)``) or ``"exact"`` signum in the observers.
+      force_feedback: feed the sensed external torque ``J^T f`` to the dynamics observer.
+      dtype: ``"float64"`` (needs x64 enabled) or ``"float32"``.
+    """
+
+    controller: str = "smobc_task"
+    variant: str = "passive"
+    integrator: str = "semi_implicit"
+    dt: float = 1e-3
+    horizon: float = 20.0
+    save_every: int | None = None
+    coriolis: str = "christoffel"
+    gravity: str = "printed"
+    sign: str = "smooth"
+    force_feedback: bool = True
+    dtype: str = "float64"
+
+    def __post_init__(self):
+        def bad(field, value, allowed):
+            raise ValueError(f"SimConfig.{field}: got {value!r}; allowed: {allowed}")
+
+        if self.controller not in CONTROLLERS:
+            bad("controller", self.controller, ", ".join(CONTROLLERS))
+        if self.variant not in CONTROLLERS[self.controller]:
+            bad("variant", self.variant, f"for {self.controller}: " + ", ".join(CONTROLLERS[self.controller]))
+        if self.integrator not in INTEGRATORS:
+            bad("integrator", self.integrator, ", ".join(INTEGRATORS))
+        if not (isinstance(self.dt, (int, float)) and self.dt > 0 and math.isfinite(self.dt)):
+            bad("dt", self.dt, "a finite number > 0 [s]")
+        if not (isinstance(self.horizon, (int, float)) and self.horizon > 0 and math.isfinite(self.horizon)):
+            bad("horizon", self.horizon, "a finite number > 0 [s]")
+        n = self.horizon / self.dt
+        if abs(n - round(n)) > 1e-6 * max(1.0, n):
+            bad("horizon", self.horizon, f"a whole multiple of dt = {self.dt} s")
+        if self.save_every is not None:
+            if not (isinstance(self.save_every, int) and self.save_every >= 1):
+                bad("save_every", self.save_every, "None or an integer >= 1")
+            if round(n) % self.save_every:
+                bad("save_every", self.save_every, f"a divisor of the step count {round(n)}")
+        if self.coriolis not in CORIOLIS_FORMS:
+            bad("coriolis", self.coriolis, ", ".join(CORIOLIS_FORMS))
+        if self.gravity not in GRAVITY_FORMS:
+            bad("gravity", self.gravity, ", ".join(GRAVITY_FORMS))
+        if self.sign not in SIGNS:
+            bad("sign", self.sign, ", ".join(SIGNS))
+        if not isinstance(self.force_feedback, bool):
+            bad("force_feedback", self.force_feedback, "true or false")
+        if self.dtype not in DTYPES:
+            bad("dtype", self.dtype, ", ".join(DTYPES))
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.horizon / self.dt))
+
+    @property
+    def space(self) -> str:
+        """``"joint"`` or ``"task"``: the space the controller regulates."""
+        return "joint" if self.controller == "smobc_joint" else "task"
+
+
+def default_params() -> Params:
+    """Paper gains where printed, smojax's documented defaults elsewhere (zero initial state)."""
+    local, remote = paper_robots()
+    z = jnp.zeros((2, 2))
+    return Params(
+        robot=stack_pair(local, remote),
+        unc=default_uncertainty(),
+        theta=no_theta(),
+        human=no_human_force(),
+        wall=no_wall(),
+        smo=paper_smo_gains(),
+        kobs=default_kobs_gains(),
+        joint=smobc_joint.paper_gains(),
+        task=smobc_task.default_gains(),
+        init=InitialState(z, z),
+        bands=default_bands(),
+    )

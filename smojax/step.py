@@ -1,0 +1,169 @@
+"""Plant + observers + controller composed into one vector field and one scan step.
+
+For robot ``i`` (nominal model ``H, C`` = Table 1 with the chosen C form; plant
+``(1 + rel_H) H``, ``(1 + rel_C) C``, see :mod:`smojax.uncertainty`)::
+
+    plant     (1+rel_H) H qdd = tau + J^T f_ext - (1+rel_C) C qd - g - F_c - theta_s + d
+    observer  eq. (17) with tau_in = tau (+ J^T f_sensed if force_feedback)
+    control   tau = tau_ctrl(measurements) + Theta_r       (SMOBC)
+
+The stiff part of ``Theta_r`` (``-G chi``) is returned separately so that the
+semi-implicit integrator can treat it implicitly (:mod:`smojax.integrators`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
+from smojax.controllers import smobc_joint, smobc_task
+from smojax.controllers._common import matvec, transpose
+from smojax.integrators import INTEGRATORS
+from smojax.metrics import Acc
+from smojax.metrics import update as metrics_update
+from smojax.model import coriolis_matrix, end_effector, gravity, jacobian, jacobian_dot, mass_matrix
+from smojax.observers import kobs_injection, kobs_stiff_gain, smo_output, smo_stiff_gain, smooth_norm
+from smojax.params import Params, SimConfig
+from smojax.robots import with_link_lengths
+from smojax.state import Diagnostics, Measurements, State, Stiff
+from smojax.uncertainty import disturbance, human_force, theta_extra, wall_force
+
+_pair = jax.vmap  # single-robot model functions mapped over the robot axis
+
+
+def nominal_robot(p: Params):
+    """The controller's kinematic model: link lengths ``(1 + rel_l) l``."""
+    r = p.robot
+    return with_link_lengths(r, r.l1 * (1.0 + p.unc.rel_l1), r.l2 * (1.0 + p.unc.rel_l2))
+
+
+def _measure(t, x: State, p: Params, cfg: SimConfig):
+    """Model quantities and the measurement record at (t, x)."""
+    rob = p.robot
+    nom = nominal_robot(p)
+    exact = cfg.sign == "exact"
+    H = _pair(mass_matrix)(rob, x.q)
+    C = _pair(functools.partial(coriolis_matrix, form=cfg.coriolis))(rob, x.q, x.qd)
+    X = _pair(end_effector)(rob, x.q)
+    J = _pair(jacobian)(rob, x.q)
+    Xd = matvec(J, x.qd)
+    jbar = _pair(jacobian)(nom, x.q)
+    jbar_dot = _pair(jacobian_dot)(nom, x.q, x.qd)
+    xtilde = x.xhat - X
+    qd_norm = smooth_norm(x.qd)
+    inj = kobs_injection(p.kobs, xtilde, qd_norm, exact)
+    f_ext = jnp.stack([human_force(p.human, t), wall_force(p.wall, X[1], Xd[1])])
+    m = Measurements(t, x.q, x.qd, X, H, C, jbar, jbar_dot, matvec(jbar, x.qd) + inj, inj, xtilde, qd_norm, f_ext)
+    return m, J, Xd
+
+
+def _controller(p: Params, m: Measurements, z, cfg: SimConfig):
+    exact = cfg.sign == "exact"
+    if cfg.controller == "smobc_joint":
+        return smobc_joint.torque(p.joint, m, z, cfg.variant)
+    return smobc_task.torque(p.task, p.kobs, m, z, cfg.variant, exact)
+
+
+def init_state(p: Params, cfg: SimConfig) -> State:
+    """Initial state: plant at ``p.init``, ``delta(0) = qd(0)``, ``Xhat(0) = X(0)``."""
+    q0, qd0 = p.init.q0, p.init.qd0
+    x0 = State(q0, qd0, qd0, _pair(end_effector)(p.robot, q0), jnp.zeros_like(q0))
+    m, _, _ = _measure(jnp.zeros((), q0.dtype), x0, p, cfg)
+    if cfg.controller == "smobc_joint":
+        z0 = smobc_joint.init(p.joint, m, cfg.variant)
+    else:
+        z0 = smobc_task.init(p.task, p.kobs, m, cfg.variant, cfg.sign == "exact")
+    return x0._replace(ctrl=z0)
+
+
+def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, Diagnostics]:
+    """Explicit parts of ``dx/dt``, the stiff observer terms, and diagnostics at (t, x)."""
+    exact = cfg.sign == "exact"
+    m, J, Xd = _measure(t, x, p, cfg)
+    rob, unc = p.robot, p.unc
+    H, C = m.H, m.C
+    Ct = _pair(functools.partial(coriolis_matrix, form="christoffel"))(rob, x.q, x.qd)
+    g = _pair(functools.partial(gravity, form=cfg.gravity))(rob, x.q)
+    Ht = (1.0 + unc.rel_H)[:, None, None] * H
+    fric = unc.viscous * x.qd + unc.coulomb * jnp.tanh(x.qd / unc.coulomb_vel[:, None])
+    dist = _pair(disturbance, in_axes=(0, None))(unc, t)
+    tau_ext = matvec(transpose(J), m.f_sensed)
+    rest = tau_ext - (1.0 + unc.rel_C)[:, None] * matvec(Ct, x.qd) - g - fric - theta_extra(p.theta, t) + dist
+
+    tau_ctrl, dz = _controller(p, m, x.ctrl, cfg)
+    alpha = 1.0  # SMOBC adds the observer estimate Theta_r to its torque
+    chi = x.qd - x.delta
+    G = smo_stiff_gain(p.smo, chi, exact)
+    theta_ns = -matvec(C, chi)  # non-stiff part of Theta_r
+    Ht_inv = jnp.linalg.inv(Ht)
+    H_inv = jnp.linalg.inv(H)
+    a_q = matvec(Ht_inv, tau_ctrl + alpha * theta_ns + rest)
+    feed = tau_ext if cfg.force_feedback else jnp.zeros_like(tau_ext)
+    a_delta = matvec(H_inv, tau_ctrl + alpha * theta_ns + feed - matvec(C, x.delta))
+    P, R = alpha * Ht_inv, (1.0 - alpha) * H_inv
+    Gx = kobs_stiff_gain(p.kobs, m.xtilde, m.qd_norm, exact)
+
+    theta_r = smo_output(p.smo, C, chi, exact)
+    tau = tau_ctrl + alpha * theta_r
+    qdd = a_q - matvec(P, G * chi)
+    theta_true = tau + feed - matvec(H, qdd) - matvec(C, x.qd)
+    diag = Diagnostics(
+        tau=tau,
+        theta_r=theta_r,
+        theta_err=theta_r - theta_true,
+        e=x.q[::-1] - x.q,
+        eps=m.x[::-1] - m.x,
+        x=m.x,
+        xtilde=m.xtilde,
+        f_ext=m.f_sensed,
+    )
+    dx = State(q=x.qd, qd=a_q, delta=a_delta, xhat=matvec(m.jbar, x.qd), ctrl=dz)
+    return dx, Stiff(P=P, R=R, G=G, Gx=Gx, xtilde=m.xtilde, xdot=Xd), diag
+
+
+def _finite(tree) -> jax.Array:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(leaf)) for leaf in leaves])
+
+
+def make_step(p: Params, cfg: SimConfig):
+    """The scan body ``step(carry, _) -> (carry, diag)`` of one setting.
+
+    ``carry = (n, state, acc, status, t_fail)``. Once a setting fails (non-finite
+    state or ``|qd| > bands.qd_max``) its state is frozen at the last good value,
+    its status records why, and its metrics stop accumulating; the other
+    settings of a batch are untouched.
+    """
+    integ = INTEGRATORS[cfg.integrator]
+    dt = cfg.dt
+
+    def vf(t, x):
+        return vector_field(t, x, p, cfg)
+
+    def step(carry, _):
+        n, x, acc, status, t_fail = carry
+        t = n.astype(x.q.dtype) * dt
+        x_new, diag = integ(vf, t, x, dt)
+        ok_before = status == STATUS_OK
+        finite = _finite(x_new) & _finite(diag)
+        bounded = jnp.all(jnp.abs(x_new.qd) <= p.bands.qd_max)
+        new_status = jnp.where(~finite, STATUS_NONFINITE, jnp.where(~bounded, STATUS_DIVERGED, STATUS_OK))
+        fail_now = ok_before & (new_status != STATUS_OK)
+        status = jnp.where(ok_before, new_status, status)
+        t_fail = jnp.where(fail_now, t + dt, t_fail)
+        keep = ok_before & ~fail_now
+        x_out = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x_new, x)
+        acc_new = metrics_update(acc, diag, t, dt, p.bands)
+        acc_out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_before & finite, a, b), acc_new, acc)
+        return (n + 1, x_out, acc_out, status, t_fail), (x, diag)
+
+    return step
+
+
+def initial_carry(p: Params, cfg: SimConfig, acc: Acc):
+    x0 = init_state(p, cfg)
+    dtype = x0.q.dtype
+    return (jnp.zeros((), jnp.int32), x0, acc, jnp.asarray(STATUS_OK, jnp.int32), jnp.asarray(jnp.inf, dtype))
