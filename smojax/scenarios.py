@@ -36,7 +36,7 @@ TASK_X0 = {
     "s2": ((0.8, -0.4), (0.0, 0.0)),
 }
 HORIZON = {"joint": 20.0, "task": 25.0, "s1": 10.0, "s2": 10.0}
-HUMAN_FORCE_N = 2.0
+HUMAN_FORCE_N = 4.0
 
 
 def place_bases(local: Robot, remote: Robot, xa0, xb0) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,55 @@
+"""Empirical convergence order of each integrator against a fine reference (smooth setting)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from smojax import scenario, simulate
+
+T = 0.2
+
+
+def _smooth_params():
+    """Analytic vector field: exponents 1, mu = 1, K = 50, no Coulomb friction."""
+    p, _ = scenario("joint", horizon=T)
+    return p._replace(
+        smo=p.smo._replace(sigma1=jnp.asarray(1.0), mu=jnp.asarray(1.0), K=jnp.full(2, 50.0)),
+        joint=p.joint._replace(sigma2=jnp.asarray(1.0), lam=jnp.asarray(1e-3)),
+        unc=p.unc._replace(coulomb=jnp.zeros((2, 2))),
+    )
+
+
+@pytest.fixture(scope="module")
+def reference():
+    p = _smooth_params()
+    return p, simulate(p, scenario("joint", horizon=T, integrator="rk4", dt=1e-5)[1]).final.q
+
+
+@pytest.mark.parametrize(
+    "integrator,dts,order",
+    [
+        ("euler", [2e-3, 1e-3, 5e-4], 1.0),
+        ("semi_implicit", [2e-3, 1e-3, 5e-4], 1.0),
+        ("rk4", [5e-3, 2.5e-3, 1.25e-3], 4.0),
+    ],
+)
+def test_convergence_order(reference, integrator, dts, order):
+    p, ref = reference
+    errs = []
+    for dt in dts:
+        _, cfg = scenario("joint", horizon=T, integrator=integrator, dt=dt)
+        errs.append(float(jnp.max(jnp.abs(simulate(p, cfg).final.q - ref))))
+    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    assert abs(slope - order) < 0.3, (errs, slope)
+
+
+def test_semi_implicit_is_stable_where_explicit_schemes_are_not():
+    """At the paper's gains and dt = 2 ms, only the semi-implicit scheme stays ok and accurate."""
+    res = {}
+    for integ in ("semi_implicit", "euler", "rk4"):
+        p, cfg = scenario("joint", integrator=integ, dt=2e-3, horizon=5.0)
+        r = simulate(p, cfg)
+        res[integ] = (int(r.status), float(r.metrics.e_final_rad))
+    assert res["semi_implicit"][0] == 0 and res["semi_implicit"][1] < 1e-3
+    for integ in ("euler", "rk4"):
+        assert res[integ][0] != 0 or res[integ][1] > 1e-3, res

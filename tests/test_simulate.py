@@ -1,0 +1,129 @@
+"""simulate / simulate_batch: vmap == loop, jit == no-jit, caching, status isolation, dtypes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from smojax import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK, SimConfig, scenario, simulate, simulate_batch
+from smojax.scenarios import stack_params
+from smojax.simulate import _compiled, _run
+
+
+def _close(a, b, rtol=1e-12, atol=1e-14):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
+
+
+def _variants(base, key, values):
+    out = []
+    for v in values:
+        out.append(base._replace(task=base.task._replace(**{key: jnp.full(2, v)})))
+    return out
+
+
+def test_vmap_equals_loop():
+    p, cfg = scenario("s1", horizon=0.3)
+    items = _variants(p, "k4c", [0.5, 1.0, 2.0])
+    batch = simulate_batch(stack_params(items), cfg)
+    for i, it in enumerate(items):
+        single = simulate(it, cfg)
+        _close(jax.tree_util.tree_map(lambda x: x[i], batch.metrics), single.metrics)
+        _close(jax.tree_util.tree_map(lambda x: x[i], batch.final), single.final)
+    assert len({float(x) for x in batch.metrics.eps_final_mm}) == 3  # the settings really differ
+
+
+def test_jit_equals_no_jit():
+    p, cfg = scenario("joint", horizon=0.02)
+    jitted = simulate(p, cfg)
+    with jax.disable_jit():
+        eager = _run(p, cfg)
+    _close(jitted.metrics, eager.metrics, rtol=1e-10)
+    _close(jitted.final, eager.final, rtol=1e-10)
+
+
+def test_second_call_with_new_values_does_not_recompile():
+    p, cfg = scenario("s2", horizon=0.05, dt=1e-3)
+    cfg = SimConfig(**{**cfg.__dict__, "horizon": 0.051})  # a config no other test uses
+    simulate(p, cfg)
+    fn = _compiled(cfg, False)
+    n0 = fn._cache_size()
+    p2 = p._replace(task=p.task._replace(k5=jnp.full(2, 33.0)), init=p.init._replace(qd0=p.init.qd0 + 0.1))
+    r2 = simulate(p2, cfg)
+    assert fn._cache_size() == n0 == 1
+    assert np.isfinite(float(r2.metrics.eps_final_mm))
+
+
+def test_failing_setting_does_not_leak_into_the_batch():
+    p, cfg = scenario("joint", horizon=0.5)
+    good1 = p
+    diverging = p._replace(init=p.init._replace(qd0=jnp.full((2, 2), 500.0)))  # |qd| > qd_max = 200
+    nonfinite = p._replace(smo=p.smo._replace(K=jnp.full(2, jnp.nan)))
+    good2 = p._replace(joint=p.joint._replace(k3=jnp.full(2, 8.0)))
+    batch = simulate_batch(stack_params([good1, diverging, nonfinite, good2]), cfg)
+    assert list(np.asarray(batch.status)) == [STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK]
+    for i, it in ((0, good1), (3, good2)):
+        _close(jax.tree_util.tree_map(lambda x: x[i], batch.metrics), simulate(it, cfg).metrics)
+    assert np.all(np.isfinite(np.asarray(batch.final.q)))  # frozen at the last good state
+    assert np.isfinite(float(batch.t_fail[1])) and float(batch.t_fail[1]) <= 1e-3 + 1e-12
+    assert np.isinf(float(batch.t_fail[0]))
+
+
+@pytest.mark.parametrize("name,variant", [("joint", "printed"), ("task", "printed"), ("s1", "printed"), ("task", "mutual")])
+def test_printed_laws_run_and_end_with_a_non_ok_status(name, variant):
+    p, cfg = scenario(name, variant=variant)
+    r = simulate(p, cfg)
+    assert int(r.status) in (STATUS_DIVERGED, STATUS_NONFINITE)
+    assert np.isfinite(float(r.t_fail))
+    assert np.all(np.isfinite(np.asarray(r.final.q)))
+
+
+def test_trajectory_decimation():
+    p, cfg = scenario("s2", horizon=0.1, save_every=5)
+    r = simulate(p, cfg)
+    assert r.traj.t.shape == (20,)
+    np.testing.assert_allclose(np.diff(np.asarray(r.traj.t)), 5e-3, rtol=1e-12)
+    np.testing.assert_allclose(r.traj.state.q[0], p.init.q0)
+    full = simulate(p, SimConfig(**{**cfg.__dict__, "save_every": 1}))
+    np.testing.assert_allclose(full.traj.state.q[::5], r.traj.state.q, rtol=1e-13)
+    np.testing.assert_allclose(full.traj.diag.tau[::5], r.traj.diag.tau, rtol=1e-13)
+    _close(full.metrics, r.metrics)
+
+
+def test_float32_runs_and_is_close_to_float64():
+    p, cfg = scenario("s1", horizon=2.0)
+    r64 = simulate(p, cfg)
+    r32 = simulate(p, SimConfig(**{**cfg.__dict__, "dtype": "float32"}))
+    assert r32.final.q.dtype == jnp.float32
+    assert int(r32.status) == STATUS_OK
+    np.testing.assert_allclose(float(r32.metrics.eps_d_mm), float(r64.metrics.eps_d_mm), rtol=1e-3)
+
+
+def test_float64_without_x64_fails_clearly():
+    p, cfg = scenario("s1", horizon=0.01)
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ValueError, match="x64"):
+            simulate(p, cfg)
+    finally:
+        jax.config.update("jax_enable_x64", True)
+
+
+@pytest.mark.parametrize(
+    "field,value,needle",
+    [
+        ("controller", "pid", "allowed: smobc_joint"),
+        ("variant", "fancy", "variant"),
+        ("integrator", "rk45", "allowed: euler, rk4, semi_implicit"),
+        ("dt", -1.0, "dt"),
+        ("horizon", 1.00005, "whole multiple of dt"),
+        ("save_every", 7, "divisor"),
+        ("coriolis", "cross", "christoffel"),
+        ("dtype", "float16", "float64"),
+    ],
+)
+def test_bad_config_names_field_value_and_rule(field, value, needle):
+    with pytest.raises(ValueError) as ei:
+        SimConfig(**{field: value})
+    msg = str(ei.value)
+    assert f"SimConfig.{field}" in msg and repr(value) in msg and needle in msg
