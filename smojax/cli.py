@@ -1,9 +1,25 @@
-"""The ``smojax`` command line. Enables float64 before any JAX computation."""
+"""The ``smojax`` command line. Enables float64 before any JAX computation.
+
+Bad input (files, flags) ends with one line on stderr naming the file, key, value
+and rule, and exit status 2; no traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
+
+
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard: got {text!r}; expected i/n with integers, e.g. 0/4") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise argparse.ArgumentTypeError(f"--shard: got {text!r}; need 0 <= i < n")
+    return i, n
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -11,7 +27,70 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     rp = sub.add_parser("reproduce", help="run the paper's Section 4 scenarios; write figures and Table 2")
     rp.add_argument("--out", required=True, help="output directory")
+
+    sp = sub.add_parser("sweep", help="run a sweep file; write labelled results and region maps")
+    sp.add_argument("file", help="sweep file (TOML), e.g. sweeps/quickstart.toml")
+    sp.add_argument("--out", required=True, help="output directory")
+    sp.add_argument("--resume", action="store_true", help="skip chunks already written")
+    sp.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
+    sp.add_argument("--chunk-size", type=int, default=None, help="settings per compiled call (default: from the file)")
+    sp.add_argument("--no-plot", action="store_true", help="do not draw region maps at the end")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    pp = sub.add_parser("plot", help="draw region maps of a finished sweep")
+    pp.add_argument("dir", help="sweep output directory")
+    pp.add_argument("--x", default=None, help="dimension on the x axis")
+    pp.add_argument("--y", default=None, help="dimension on the y axis")
+    pp.add_argument("--reduce", default=None, choices=["min", "median", "max", "mean"])
+    pp.add_argument("--metric", action="append", default=None, help="metric to map (repeatable)")
+
+    mp = sub.add_parser("merge", help="join the slices of a sharded sweep")
+    mp.add_argument("dirs", nargs="+", help="shard output directories")
+    mp.add_argument("--out", required=True, help="merged output directory")
+    mp.add_argument("--no-plot", action="store_true")
     return ap
+
+
+def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
+    from smojax import plots
+    from smojax.results import open_results
+
+    ds = open_results(out)
+    pcfg = json.loads(ds.attrs.get("plot", "{}"))
+    region = json.loads(ds.attrs.get("region", "null"))
+    dims = list(ds["status"].dims)
+    if not dims:
+        return []
+    for d in (x, y):
+        if d is not None and d not in dims:
+            raise ValueError(f"--x/--y: got {d!r}; allowed: {', '.join(dims)}")
+    config = json.loads(ds.attrs["config"])
+    default_err = "e_ss_rad" if config["controller"] == "smobc_joint" else "eps_ss_mm"
+    metrics = metrics or pcfg.get("metrics") or [m for m in ("t_settle_s", default_err) if m in ds]
+    written = []
+    for m in metrics:
+        if m not in ds:
+            raise ValueError(f"--metric: got {m!r}; not stored in this sweep (metrics.keep)")
+        fig = plots.fig_region(ds, m, x or pcfg.get("x"), y or pcfg.get("y"), reduce or pcfg.get("reduce", "median"), region)
+        path = os.path.join(out, f"region_{m}.png")
+        plots.save(fig, path)
+        written.append(path)
+    return written
+
+
+def _finish(sw, out, man, no_plot: bool) -> None:
+    from smojax.results import assemble
+
+    if man["missing"]:
+        print(f"{len(man['missing'])} of {man['n_chunks']} chunks not in {out} yet (other shards); "
+              f"join the shard directories with: smojax merge DIR... --out DIR", file=sys.stderr)
+        return
+    ds = assemble(sw, out, man)
+    n_ok = int((ds["status"].values == 0).sum())
+    print(f"{sw.size} settings: {n_ok} ok, {sw.size - n_ok} not ok; wrote {os.path.join(out, 'results.nc')} and results.csv")
+    if not no_plot:
+        for p in _plot(out):
+            print(f"wrote {p}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -19,10 +98,35 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    if args.command == "reproduce":
-        from smojax.reproduce import reproduce
+    from smojax.config import ConfigError
 
-        reproduce(args.out)
+    try:
+        if args.command == "reproduce":
+            from smojax.reproduce import reproduce
+
+            reproduce(args.out)
+        elif args.command == "sweep":
+            from smojax import sweep
+
+            sw = sweep.load(args.file)  # validation happens here, before any compilation
+            if args.chunk_size is not None and args.chunk_size < 1:
+                raise ConfigError(f"--chunk-size: got {args.chunk_size}; must be >= 1")
+            man = sweep.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
+                                  chunk_size=args.chunk_size, progress=not args.quiet)
+            _finish(sw, args.out, man, args.no_plot)
+        elif args.command == "plot":
+            for p in _plot(args.dir, args.x, args.y, args.reduce, args.metric):
+                print(f"wrote {p}")
+        elif args.command == "merge":
+            from smojax import sweep
+            from smojax.results import merge
+
+            man = merge(args.dirs, args.out)
+            sw = sweep.load(os.path.join(args.out, "sweep.toml"))
+            _finish(sw, args.out, man, args.no_plot)
+    except (ConfigError, ValueError, FileNotFoundError) as e:
+        print(f"smojax: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

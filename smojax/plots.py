@@ -172,3 +172,135 @@ def fig_scenarios(runs: dict) -> plt.Figure:
             a.legend()
     fig.tight_layout()
     return fig
+
+
+# ----------------------------------------------------------------------------- region maps
+
+LABELS = {
+    "t_settle_s": "settling time [s]",
+    "t_settle_task_s": "task settling time [s]",
+    "t_settle_joint_s": "joint settling time [s]",
+    "eps_ss_mm": "steady-state error |eps| [mm]",
+    "eps_d_mm": "mean error |eps|, eq. (71) [mm]",
+    "eps_final_mm": "final error |eps| [mm]",
+    "eps_peak_mm": "peak error |eps| [mm]",
+    "e_ss_rad": "steady-state joint error [rad]",
+    "e_final_rad": "final joint error [rad]",
+    "obs_err_max_Nm": "max observer error after t_obs [N m]",
+    "tv_tau_Nm": "chattering: total variation of tau [N m]",
+    "effort_N2m2s": "control effort [N^2 m^2 s]",
+    "iae_task_mm_s": "IAE of |eps| [mm s]",
+}
+_REDUCE = {"min": np.nanmin, "max": np.nanmax, "median": np.nanmedian, "mean": np.nanmean}
+
+
+def metric_label(name: str) -> str:
+    return LABELS.get(name, name)
+
+
+def _axis_coord(ds, dim):
+    """The values along ``dim`` (its first axis coordinate) and whether it is log-spaced."""
+    for name, c in ds.coords.items():
+        if c.dims == (dim,) and name != "time":
+            v = np.asarray(c.values)
+            if not np.issubdtype(v.dtype, np.number):
+                return name, np.arange(len(v), dtype=float), False, [str(x) for x in v]
+            return name, v.astype(float), bool(int(c.attrs.get("log", 0))), None
+    return dim, np.arange(ds.sizes[dim], dtype=float), False, None
+
+
+def _reduce_to(arr: np.ndarray, dims: list, keep: list, how: str):
+    axes = tuple(i for i, d in enumerate(dims) if d not in keep)
+    if axes:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            arr = _REDUCE[how](arr, axis=axes)
+    order = [d for d in dims if d in keep]
+    return np.transpose(arr, [order.index(k) for k in keep])
+
+
+def _edges(v: np.ndarray, log: bool) -> np.ndarray:
+    if len(v) == 1:
+        return np.array([v[0] * 0.9, v[0] * 1.1]) if log else np.array([v[0] - 0.5, v[0] + 0.5])
+    w = np.log(v) if log else v
+    mid = 0.5 * (w[1:] + w[:-1])
+    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return np.exp(e) if log else e
+
+
+def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, reduce: str = "median",
+               region: dict | None = None, title: str = "") -> plt.Figure:
+    """Heatmap of ``metric`` over two swept dimensions; others reduced by ``reduce``.
+
+    Non-ok settings are excluded; cells where none is ok are drawn grey with an ``x``;
+    cells that never settle (``inf``) are drawn dark with a dot. With ``region``
+    (``t_max_s``, ``err_metric``, ``err_max``) the contour of "settles within
+    ``t_max_s`` with error below ``err_max``" (in at least half of the reduced
+    settings) is drawn in red.
+    """
+    dims = list(ds[metric].dims)
+    if not dims:
+        raise ValueError("fig_region: the sweep has no swept dimension")
+    x = x or dims[0]
+    y = y or (dims[1] if len(dims) > 1 else None)
+    ok = np.asarray(ds["status"].values) == 0
+    val = np.where(ok, np.asarray(ds[metric].values, dtype=float), np.nan)
+    keep = [x] + ([y] if y else [])
+    settle = np.asarray(ds["t_settle_s"].values, dtype=float) if "t_settle_s" in ds else val
+    never = _reduce_to(np.where(ok, np.isinf(settle), np.nan).astype(float), dims, keep, "mean")
+    finite = np.where(np.isinf(val), np.nan, val)
+    z = _reduce_to(finite, dims, keep, reduce)
+    anyok = _reduce_to(ok.astype(float), dims, keep, "max") > 0
+    xname, xv, xlog, xlab = _axis_coord(ds, x)
+    fig, ax = plt.subplots(figsize=(6.8, 5.2))
+    cmap = plt.get_cmap("viridis").copy()
+    cmap.set_bad("0.75")
+    if y is None:
+        ax.plot(xv, z, "o-")
+        ax.set_ylabel(metric_label(metric))
+        bad = ~anyok
+        ax.plot(xv[bad], np.zeros(bad.sum()), "kx", label="no ok setting")
+    else:
+        yname, yv, ylog, ylab = _axis_coord(ds, y)
+        zz = np.ma.masked_invalid(z.T)
+        positive = np.nanmin(z) > 0 if np.isfinite(z).any() else False
+        span = np.nanmax(z) / np.nanmin(z) if positive else 0
+        norm = matplotlib.colors.LogNorm() if positive and span > 100 else None
+        m = ax.pcolormesh(_edges(xv, xlog), _edges(yv, ylog), zz, cmap=cmap, norm=norm, shading="flat")
+        cb = fig.colorbar(m, ax=ax)
+        cb.set_label(f"{metric_label(metric)} ({reduce} over other axes)" if len(dims) > 2 else metric_label(metric))
+        XX, YY = np.meshgrid(xv, yv, indexing="ij")
+        nok = ~anyok
+        if nok.any():
+            ax.plot(XX[nok], YY[nok], "kx", ms=7, label="no ok setting (nonfinite/diverged)")
+        nev = (never > 0.5) & anyok
+        if nev.any():
+            ax.plot(XX[nev], YY[nev], "k.", ms=6, label="does not settle")
+        if region and region.get("err_metric") in ds and "t_settle_s" in ds:
+            t = np.where(ok, np.asarray(ds["t_settle_s"].values, dtype=float), np.inf)
+            err = np.where(ok, np.asarray(ds[region["err_metric"]].values, dtype=float), np.inf)
+            good = ((t <= region["t_max_s"]) & (err <= region["err_max"])).astype(float)
+            frac = _reduce_to(good, dims, keep, "mean")
+            if 0 < frac.max() and frac.min() < 1 and min(frac.shape) > 1:
+                cs = ax.contour(xv, yv, frac.T, levels=[0.5], colors="red", linewidths=2)
+                cs.set_label("")
+            ax.plot([], [], color="red", lw=2,
+                    label=f"settles < {region['t_max_s']:g} s, {region['err_metric']} < {region['err_max']:g}")
+        ax.set_ylabel(yname)
+        if ylog:
+            ax.set_yscale("log")
+        if ylab:
+            ax.set_yticks(yv, ylab)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8, frameon=False)
+    ax.set_xlabel(xname)
+    if xlog:
+        ax.set_xscale("log")
+    if xlab:
+        ax.set_xticks(xv, xlab)
+    n_bad = int((~ok).sum())
+    ax.set_title(title or f"{metric_label(metric)}\n{ok.sum()} ok, {n_bad} not ok of {ok.size} settings")
+    fig.tight_layout()
+    return fig

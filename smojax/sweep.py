@@ -1,0 +1,412 @@
+"""The sweep engine: a sweep file -> batched parameters -> chunked, sharded jit(vmap(scan)).
+
+Settings are numbered ``0 .. N-1`` in row-major order over the sweep's dimensions
+(one per axis group; zipped axes share one). The batch is cut into chunks of a
+fixed size (every chunk padded to that size, so one compilation serves all), each
+chunk is spread over all local devices along the batch axis, and its metrics and
+status are written atomically to ``DIR/chunks/chunk_NNNNN.npz``. ``resume`` skips
+chunks already on disk; ``shard = (i, n)`` runs chunks ``c`` with ``c % n == i`` so
+that array jobs or hosts split one sweep (join them with ``smojax merge``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from smojax import config as cfgmod
+from smojax.config import ConfigError, SweepSpec
+from smojax.metrics import Metrics
+from smojax.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
+from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
+from smojax.scenarios import SCENARIOS, scenario
+from smojax.simulate import simulate_batch
+from smojax._types import DTYPES
+
+VIRTUAL_LEAVES = {"init.x_a": (2,), "init.x_b": (2,)}  # task-space initial positions [m]
+_MARGIN = 1e-3  # required distance of an initial position from the reach boundary [m]
+
+
+def leaf_shapes() -> dict[str, tuple[int, ...]]:
+    """``{"group.leaf": shape}`` of every array leaf of :class:`~smojax.params.Params`."""
+    p, _ = scenario("s1")
+    out = {}
+    for group in Params._fields:
+        sub = getattr(p, group)
+        for leaf in sub._fields:
+            out[f"{group}.{leaf}"] = tuple(np.shape(getattr(sub, leaf)))
+    out.update(VIRTUAL_LEAVES)
+    return out
+
+
+def allowed_config() -> dict:
+    variants = sorted({v for vs in CONTROLLERS.values() for v in vs})
+    return {
+        "controller": tuple(CONTROLLERS),
+        "variant": tuple(variants),
+        "integrator": INTEGRATORS,
+        "coriolis": CORIOLIS_FORMS,
+        "gravity": GRAVITY_FORMS,
+        "sign": SIGNS,
+        "dtype": DTYPES,
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A loaded sweep: the validated file, the base setting and the static config."""
+
+    spec: SweepSpec
+    base: Params  # numpy leaves
+    config: SimConfig
+    warnings: tuple[str, ...]
+    configs: tuple[SimConfig, ...] = ()  # one per static combination (row-major over static dims)
+
+    @property
+    def size(self) -> int:
+        return self.spec.size
+
+    @property
+    def n_combos(self) -> int:
+        return max(1, len(self.configs))
+
+    @property
+    def combo_size(self) -> int:
+        """Settings per static combination."""
+        return self.size // self.n_combos
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.spec.text.encode()).hexdigest()[:16]
+
+
+def _to_numpy(tree):
+    return jax.tree_util.tree_map(lambda x: np.array(x, dtype=np.float64 if np.issubdtype(np.asarray(x).dtype, np.floating) else None), tree)
+
+
+def _get(p: Params, leaf: str):
+    g, name = leaf.split(".")
+    return getattr(getattr(p, g), name)
+
+
+def _set(p: Params, leaf: str, value) -> Params:
+    g, name = leaf.split(".")
+    return p._replace(**{g: getattr(p, g)._replace(**{name: value})})
+
+
+def _apply(arr: np.ndarray, index: tuple, value, batched: bool) -> np.ndarray:
+    """Write ``value`` into ``arr[index]`` (``arr[:, index]`` when batched), broadcasting."""
+    arr = np.array(arr, copy=True)
+    sl = (slice(None),) + index if batched else index
+    if batched:
+        v = np.asarray(value, dtype=arr.dtype)
+        arr[sl] = v.reshape(v.shape + (1,) * (arr[sl].ndim - v.ndim))
+    else:
+        arr[sl] = np.asarray(value, dtype=arr.dtype)
+    return arr
+
+
+def _fk(robot, q):
+    """Numpy forward kinematics with base offset (leaves and ``q`` broadcast over leading axes)."""
+    l1, l2, base = robot.l1, robot.l2, robot.base
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    return base + np.stack([l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12)], axis=-1)
+
+
+def _ik(l1, l2, base, x, elbow=1.0):
+    p = x - base
+    r2 = np.sum(p * p, axis=-1)
+    c2 = (r2 - l1**2 - l2**2) / (2 * l1 * l2)
+    q2 = elbow * np.arccos(np.clip(c2, -1.0, 1.0))
+    q1 = np.arctan2(p[..., 1], p[..., 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    return np.stack([q1, q2], axis=-1)
+
+
+def load(path: str) -> Sweep:
+    """Read, validate and resolve a sweep file (no compilation happens here).
+
+    Raises:
+      ConfigError: with the file, key, value and rule of the first problem found.
+    """
+    metric_names = Metrics._fields
+    spec = cfgmod.load_sweep(path, leaf_shapes(), SCENARIOS, metric_names, allowed_config())
+    return resolve(spec)
+
+
+def resolve(spec: SweepSpec) -> Sweep:
+    """Build the base setting and static config of a validated spec; check reachability."""
+    file = spec.file
+    try:
+        p, cfg = scenario(spec.scenario, **spec.config)
+    except ValueError as e:
+        raise ConfigError(f"{file}: config: {e}") from None
+    base = _to_numpy(p)
+    for leaf, index, value in spec.params:
+        if leaf in VIRTUAL_LEAVES:
+            continue
+        base = _set(base, leaf, _apply(_get(base, leaf), index, value, batched=False))
+    warn, configs = [], []
+    static_axes = [a for a in spec.axes if a.static]
+    combos = list(np.ndindex(*spec.static_shape)) if static_axes else [()]
+    sdims = [g for g, _ in spec.groups][: len(spec.static_shape)]
+    for combo in combos:
+        over = dict(spec.config)
+        for a in static_axes:
+            over[a.path[len("config."):]] = a.values[combo[sdims.index(a.group)]]
+        try:
+            c = scenario(spec.scenario, **over)[1]
+        except ValueError as e:
+            where = ", ".join(f"{a.name} = {a.values[combo[sdims.index(a.group)]]!r}" for a in static_axes)
+            raise ConfigError(f"{file}: config{' (' + where + ')' if where else ''}: {e}") from None
+        configs.append(c)
+        w = cfgmod.stability_warning(over, c.integrator, c.dt)
+        if w and w not in warn:
+            warn.append(w)
+    if cfg.save_every and any(a.path in ("config.dt", "config.horizon", "config.save_every") for a in static_axes):
+        raise ConfigError(f"{file}: config.save_every: got {cfg.save_every!r}; trajectories need one dt and horizon "
+                          "for the whole sweep (remove the config.dt/config.horizon axis or save_every)")
+    sw = Sweep(spec, base, cfg, tuple(warn), tuple(configs) if static_axes else ())
+    _check_reachable(sw)
+    return sw
+
+
+def config_for(sw: Sweep, combo: int) -> SimConfig:
+    """The static configuration of static combination ``combo``."""
+    return sw.configs[combo] if sw.configs else sw.config
+
+
+def _virtual_x(sw: Sweep, rows: np.ndarray, values: dict) -> dict:
+    """Task initial positions for ``rows``: base scenario's, then [params], then axes."""
+    base = sw.base
+    x0 = _fk(base.robot, base.init.q0)  # (2, 2): robot axis first
+    xs = {"init.x_a": np.broadcast_to(x0[0], (len(rows), 2)).copy(), "init.x_b": np.broadcast_to(x0[1], (len(rows), 2)).copy()}
+    for leaf, index, value in sw.spec.params:
+        if leaf in VIRTUAL_LEAVES:
+            xs[leaf] = _apply(xs[leaf], index, value, batched=True) if index else np.broadcast_to(np.asarray(value, float), xs[leaf].shape).copy()
+    for ax in sw.spec.axes:
+        if ax.leaf in VIRTUAL_LEAVES:
+            xs[ax.leaf] = _apply(xs[ax.leaf], ax.index, values[ax.name], batched=True)
+    return xs
+
+
+def _uses_x(sw: Sweep) -> bool:
+    return any(a.leaf in VIRTUAL_LEAVES for a in sw.spec.axes) or any(p[0] in VIRTUAL_LEAVES for p in sw.spec.params)
+
+
+def _check_reachable(sw: Sweep):
+    """Reject task-space initial positions outside an arm's reach annulus (whole grid)."""
+    if not _uses_x(sw):
+        return
+    rows = np.arange(sw.size)
+    xs = _virtual_x(sw, rows, setting_values(sw, rows))
+    r = sw.base.robot
+    for i, leaf in enumerate(("init.x_a", "init.x_b")):
+        d = np.linalg.norm(xs[leaf] - r.base[i], axis=-1)
+        lo, hi = abs(r.l1[i] - r.l2[i]) + _MARGIN, r.l1[i] + r.l2[i] - _MARGIN
+        bad = np.flatnonzero((d < lo) | (d > hi))
+        if bad.size:
+            k = int(bad[0])
+            who = ("local", "remote")[i]
+            raise ConfigError(
+                f"{sw.spec.file}: {leaf}: got {xs[leaf][k].tolist()!r} (setting {k}); unreachable for the {who} arm "
+                f"with base {r.base[i].tolist()}: distance {d[k]:.4g} m must lie in [{lo:.4g}, {hi:.4g}] m"
+            )
+
+
+def setting_values(sw: Sweep, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """``{axis name: values}`` of the settings numbered ``rows``."""
+    spec = sw.spec
+    if not spec.axes:
+        return {}
+    dims = [g for g, _ in spec.groups]
+    idx = np.unravel_index(rows, spec.shape)
+    return {ax.name: np.asarray(ax.values)[idx[dims.index(ax.group)]] for ax in spec.axes}
+
+
+def build_batch(sw: Sweep, rows: np.ndarray) -> Params:
+    """Batched parameters (numpy, leading axis ``len(rows)``) of the settings ``rows``."""
+    values = setting_values(sw, rows)
+    n = len(rows)
+    batch = jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (n,) + np.shape(x)).copy(), sw.base)
+    for ax in sw.spec.axes:
+        if ax.leaf in VIRTUAL_LEAVES or ax.static:
+            continue
+        batch = _set(batch, ax.leaf, _apply(_get(batch, ax.leaf), ax.index, values[ax.name], batched=True))
+    if _uses_x(sw):
+        xs = _virtual_x(sw, rows, values)
+        r = batch.robot
+        q0 = np.array(batch.init.q0, copy=True)
+        for i, leaf in enumerate(("init.x_a", "init.x_b")):
+            elbow = np.where(sw.base.init.q0[i, 1] >= 0, 1.0, -1.0)
+            q0[:, i] = _ik(r.l1[:, i], r.l2[:, i], r.base[:, i], xs[leaf], elbow)
+        batch = batch._replace(init=batch.init._replace(q0=q0))
+    return batch
+
+
+def default_chunk_size(sw: Sweep, n_devices: int) -> int:
+    """Settings per chunk from the memory budget (a multiple of the device count)."""
+    if sw.spec.chunk_size:
+        size = sw.spec.chunk_size
+    else:
+        per_setting = 64 * 1024  # working set of one setting in the scan, generous [bytes]
+        if sw.config.save_every:
+            per_setting += (sw.config.n_steps // sw.config.save_every) * 48 * 8
+        size = int(sw.spec.memory_budget_mb * 2**20 // per_setting)
+        size = max(1, min(size, 8192, sw.combo_size))
+    return int(math.ceil(size / n_devices) * n_devices)
+
+
+def _shard_batch(batch: Params, dtype):
+    devices = jax.devices()
+    batch = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else x, batch)
+    if len(devices) == 1:
+        return jax.device_put(batch, devices[0])
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("batch",))
+    return jax.device_put(batch, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def chunk_rows(sw: Sweep, c: int, chunk_size: int) -> tuple[int, np.ndarray]:
+    """The static combination and the setting numbers of chunk ``c``."""
+    per = math.ceil(sw.combo_size / chunk_size)
+    combo, k = divmod(c, per)
+    lo = combo * sw.combo_size + k * chunk_size
+    hi = min(lo + chunk_size, (combo + 1) * sw.combo_size)
+    return combo, np.arange(lo, hi)
+
+
+def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0) -> dict[str, np.ndarray]:
+    """Simulate the settings ``rows`` (padded to ``chunk_size``); returns numpy results."""
+    n = len(rows)
+    cfg = config_for(sw, combo)
+    padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
+    batch = _shard_batch(build_batch(sw, padded), np.dtype(cfg.dtype))
+    res = simulate_batch(batch, cfg)
+    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in sw.spec.keep}
+    out["status"] = np.asarray(res.status)[:n].astype(np.int32)
+    out["t_fail"] = np.asarray(res.t_fail)[:n]
+    out["rows"] = rows
+    if res.traj is not None:
+        out["traj.t"] = np.asarray(res.traj.t)[0]
+        out["traj.eps"] = np.asarray(res.traj.diag.eps)[:n, :, 0]
+        out["traj.e"] = np.asarray(res.traj.diag.e)[:n, :, 0]
+        out["traj.q"] = np.asarray(res.traj.state.q)[:n]
+    return out
+
+
+def chunk_path(out: str, c: int) -> str:
+    return os.path.join(out, "chunks", f"chunk_{c:05d}.npz")
+
+
+def _atomic_npz(path: str, arrays: dict):
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_json_atomic(path: str, obj) -> None:
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+def manifest(sw: Sweep, chunk_size: int) -> dict:
+    n_chunks = sw.n_combos * math.ceil(sw.combo_size / chunk_size)
+    return {
+        "name": sw.spec.name,
+        "digest": sw.digest,
+        "size": sw.size,
+        "shape": list(sw.spec.shape),
+        "dims": [g for g, _ in sw.spec.groups],
+        "chunk_size": chunk_size,
+        "n_chunks": n_chunks,
+    }
+
+
+def _progress(done, total, settings_done, elapsed, stream):
+    rate = settings_done / elapsed if elapsed > 0 else float("nan")
+    remaining = total - done
+    eta = remaining * (elapsed / max(done, 1))
+    width = 30
+    fill = int(width * done / max(total, 1))
+    line = f"[{'#' * fill}{'.' * (width - fill)}] chunk {done}/{total}  {rate:,.0f} settings/s  ETA {eta:,.1f} s"
+    end = "\r" if stream.isatty() and done < total else "\n"
+    print(line, end=end, file=stream, flush=True)
+
+
+def run_sweep(
+    sw: Sweep,
+    out: str,
+    resume: bool = False,
+    shard: tuple[int, int] = (0, 1),
+    chunk_size: int | None = None,
+    progress: bool = True,
+    on_chunk: Callable[[int], None] | None = None,
+) -> dict:
+    """Run (this shard of) a sweep, writing one file per chunk into ``out/chunks``.
+
+    Args:
+      sw: a loaded :class:`Sweep`.
+      out: output directory.
+      resume: skip chunks already written (the sweep file must be unchanged).
+      shard: ``(i, n)``: run only chunks ``c`` with ``c % n == i``.
+      chunk_size: override the chunk size (else from the file or the memory budget).
+
+    Returns:
+      The manifest (with ``"missing"``: chunks not yet on disk).
+
+    Raises:
+      ConfigError: if ``out`` holds results of a different sweep file or chunking.
+    """
+    for w in sw.warnings:
+        warnings.warn(w, stacklevel=2)
+    n_dev = len(jax.devices())
+    size = chunk_size or default_chunk_size(sw, n_dev)
+    size = int(math.ceil(size / n_dev) * n_dev)
+    man = manifest(sw, size)
+    os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
+    mpath = os.path.join(out, "manifest.json")
+    if os.path.exists(mpath):
+        with open(mpath) as f:
+            old = json.load(f)
+        if old != man:
+            if not resume:
+                raise ConfigError(f"{out}: holds results of another sweep or chunking ({old.get('name')}, "
+                                  f"digest {old.get('digest')}); use a new --out directory")
+            raise ConfigError(f"{out}: --resume needs the same sweep file and chunk size "
+                              f"(stored digest {old.get('digest')}, chunk {old.get('chunk_size')}; "
+                              f"now {man['digest']}, chunk {man['chunk_size']})")
+    write_json_atomic(mpath, man)
+    with open(os.path.join(out, "sweep.toml"), "w") as f:
+        f.write(sw.spec.text)
+    i, n = shard
+    mine = [c for c in range(man["n_chunks"]) if c % n == i]
+    todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
+    t0, done_settings = time.perf_counter(), 0
+    for k, c in enumerate(todo):
+        combo, rows = chunk_rows(sw, c, size)
+        res = run_chunk(sw, rows, size, combo)
+        _atomic_npz(chunk_path(out, c), res)
+        done_settings += len(rows)
+        if progress:
+            _progress(k + 1, len(todo), done_settings, time.perf_counter() - t0, sys.stderr)
+        if on_chunk:
+            on_chunk(c)
+    man["missing"] = [c for c in range(man["n_chunks"]) if not os.path.exists(chunk_path(out, c))]
+    return man
