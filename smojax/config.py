@@ -72,7 +72,7 @@ def _err(file, key, value, rule) -> ConfigError:
 
 
 def _did_you_mean(word, options) -> str:
-    close = difflib.get_close_matches(word, list(options), n=1)
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.5)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 

@@ -255,8 +255,7 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
     anyok = _reduce_to(ok.astype(float), dims, keep, "max") > 0
     xname, xv, xlog, xlab = _axis_coord(ds, x)
     fig, ax = plt.subplots(figsize=(6.8, 5.2))
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("0.75")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.75")
     if y is None:
         ax.plot(xv, z, "o-")
         ax.set_ylabel(metric_label(metric))
