@@ -59,6 +59,25 @@ def _iotas(sigma, lam):
     return iota1, iota2
 
 
+def spow_and_gain(x, a, floor):
+    """``(spow(x, a), |x|^(a-1))`` from one power evaluation (``|x|`` floored in the gain)."""
+    nz, ax = _safe_abs(x)
+    p = ax**a
+    return jnp.where(nz, jnp.sign(x) * p, jnp.zeros_like(x)), jnp.where(nz, p, 0.0) / jnp.maximum(jnp.abs(x), floor)
+
+
+def phi_and_prime(x, sigma, lam):
+    """``(phi(x), phi'(x))`` sharing one power evaluation."""
+    iota1, iota2 = _iotas(sigma, lam)
+    ax = jnp.abs(x)
+    outer = ax >= lam
+    axo = jnp.where(outer, ax, lam * jnp.ones_like(x))
+    p = axo**sigma
+    val = jnp.where(outer, jnp.sign(x) * p, iota1 * x + iota2 * x * ax)
+    der = jnp.where(outer, sigma * p / axo, iota1 + 2.0 * iota2 * ax)
+    return val, der
+
+
 def phi(x, sigma, lam):
     """Eq. (19): ``[x]^sigma`` for ``|x| >= lam``, a C1 quadratic blend inside.
 
@@ -79,3 +98,17 @@ def phi_prime(x, sigma, lam):
     ax = jnp.abs(x)
     outer_x = jnp.where(ax >= lam, ax, lam * jnp.ones_like(x))
     return jnp.where(ax >= lam, sigma * outer_x ** (sigma - 1.0), iota1 + 2.0 * iota2 * ax)
+
+
+def inv2(M):
+    """Closed-form inverse of (..., 2, 2) matrices (XLA's batched LU is slow for 2x2)."""
+    a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+    det = a * d - b * c
+    return jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2) / det[..., None, None]
+
+
+def solve2(M, v):
+    """Solve ``M x = v`` for (..., 2, 2) ``M`` and (..., 2) ``v`` in closed form."""
+    a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+    det = a * d - b * c
+    return jnp.stack([d * v[..., 0] - b * v[..., 1], a * v[..., 1] - c * v[..., 0]], -1) / det[..., None]

@@ -21,6 +21,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from smojax._math import solve2
 from smojax.controllers._common import matvec
 from smojax.state import Diagnostics, State, Stiff
 
@@ -68,7 +69,7 @@ def semi_implicit(vf: VectorField, t, x: State, dt) -> tuple[State, Diagnostics]
     chi = x.qd - x.delta
     eye = jnp.eye(2, dtype=chi.dtype)
     A = eye + dt * (st.P + st.R) * st.G[:, None, :]
-    chi_new = jnp.linalg.solve(A, (chi + dt * (dx.qd - dx.delta))[..., None])[..., 0]
+    chi_new = solve2(A, chi + dt * (dx.qd - dx.delta))
     gchi = st.G * chi_new
     qd_new = x.qd + dt * (dx.qd - matvec(st.P, gchi))
     delta_new = x.delta + dt * (dx.delta + matvec(st.R, gchi))

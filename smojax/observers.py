@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from smojax._math import apow_gain, spow, ssign, ssign_gain
+from smojax._math import apow_gain, solve2, spow, spow_and_gain, ssign, ssign_gain
 from smojax._types import Array
 
 _GAIN_FLOOR = 1e-30  # floor of |x| inside frozen gains of power/sign terms
@@ -82,6 +82,23 @@ def _mv(M, v):
     return jnp.einsum("...ij,...j->...i", M, v)
 
 
+def smo_terms(g: SMOGains, C: Array, chi: Array, exact_sign: bool = False) -> tuple[Array, Array]:
+    """``(Theta_r, G)``: :func:`smo_output` and :func:`smo_stiff_gain` sharing one power."""
+    pw, pgain = spow_and_gain(chi, g.sigma1, _GAIN_FLOOR)
+    theta_r = -_col(g.K) * chi - _mv(C, chi) - _col(g.b1) * ssign(chi, g.mu, exact_sign) - _col(g.b2) * pw
+    G = _col(g.K) + _col(g.b1) * ssign_gain(chi, g.mu, exact_sign, _GAIN_FLOOR) + _col(g.b2) * pgain
+    return theta_r, G
+
+
+def kobs_terms(g: KinObsGains, xtilde: Array, qd_norm, exact_sign: bool = False) -> tuple[Array, Array]:
+    """``(injection, Gx)``: :func:`kobs_injection` and :func:`kobs_stiff_gain` sharing one power."""
+    pw, pgain = spow_and_gain(xtilde, g.sigma3, _GAIN_FLOOR)
+    c = _col(g.c4 * qd_norm)
+    inj = -c * ssign(xtilde, g.mu, exact_sign) - _col(g.k4) * pw
+    Gx = c * ssign_gain(xtilde, g.mu, exact_sign, _GAIN_FLOOR) + _col(g.k4) * pgain
+    return inj, Gx
+
+
 def smo_output(g: SMOGains, C: Array, chi: Array, exact_sign: bool = False) -> Array:
     """Observer estimate ``Theta_r`` (eq. (18)), shape ``(..., 2)`` [N m].
 
@@ -104,7 +121,7 @@ def smo_stiff_gain(g: SMOGains, chi: Array, exact_sign: bool = False) -> Array:
 def smo_delta_dot(g: SMOGains, H: Array, C: Array, chi: Array, delta: Array, tau_in: Array, exact_sign: bool = False):
     """``d delta/dt`` of eq. (17), shape ``(..., 2)`` [rad/s^2]."""
     inj = _col(g.K) * chi + _col(g.b1) * ssign(chi, g.mu, exact_sign) + _col(g.b2) * spow(chi, g.sigma1)
-    return jnp.linalg.solve(H, (inj + tau_in - _mv(C, delta))[..., None])[..., 0]
+    return solve2(H, inj + tau_in - _mv(C, delta))
 
 
 def kobs_injection(g: KinObsGains, xtilde: Array, qd_norm, exact_sign: bool = False) -> Array:

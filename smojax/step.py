@@ -18,6 +18,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from smojax._math import inv2
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers import smobc_joint, smobc_task
 from smojax.controllers._common import matvec, transpose
@@ -25,7 +26,7 @@ from smojax.integrators import INTEGRATORS
 from smojax.metrics import Acc
 from smojax.metrics import update as metrics_update
 from smojax.model import coriolis_matrix, end_effector, gravity, jacobian, jacobian_dot, mass_matrix
-from smojax.observers import kobs_injection, kobs_stiff_gain, smo_output, smo_stiff_gain, smooth_norm
+from smojax.observers import kobs_terms, smo_terms, smooth_norm
 from smojax.params import Params, SimConfig
 from smojax.robots import with_link_lengths
 from smojax.state import Diagnostics, Measurements, State, Stiff
@@ -54,10 +55,13 @@ def _measure(t, x: State, p: Params, cfg: SimConfig):
     jbar_dot = _pair(jacobian_dot)(nom, x.q, x.qd)
     xtilde = x.xhat - X
     qd_norm = smooth_norm(x.qd)
-    inj = kobs_injection(p.kobs, xtilde, qd_norm, exact)
+    if cfg.space == "task":
+        inj, Gx = kobs_terms(p.kobs, xtilde, qd_norm, exact)
+    else:  # joint-space laws do not use the kinematic observer: it is not run
+        inj, Gx = jnp.zeros_like(xtilde), jnp.zeros_like(xtilde)
     f_ext = jnp.stack([human_force(p.human, t), wall_force(p.wall, X[1], Xd[1])])
     m = Measurements(t, x.q, x.qd, X, H, C, jbar, jbar_dot, matvec(jbar, x.qd) + inj, inj, xtilde, qd_norm, f_ext)
-    return m, J, Xd
+    return m, J, Xd, Gx
 
 
 def _controller(p: Params, m: Measurements, z, cfg: SimConfig):
@@ -71,7 +75,7 @@ def init_state(p: Params, cfg: SimConfig) -> State:
     """Initial state: plant at ``p.init``, ``delta(0) = qd(0)``, ``Xhat(0) = X(0)``."""
     q0, qd0 = p.init.q0, p.init.qd0
     x0 = State(q0, qd0, qd0, _pair(end_effector)(p.robot, q0), jnp.zeros_like(q0))
-    m, _, _ = _measure(jnp.zeros((), q0.dtype), x0, p, cfg)
+    m, _, _, _ = _measure(jnp.zeros((), q0.dtype), x0, p, cfg)
     if cfg.controller == "smobc_joint":
         z0 = smobc_joint.init(p.joint, m, cfg.variant)
     else:
@@ -82,7 +86,7 @@ def init_state(p: Params, cfg: SimConfig) -> State:
 def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, Diagnostics]:
     """Explicit parts of ``dx/dt``, the stiff observer terms, and diagnostics at (t, x)."""
     exact = cfg.sign == "exact"
-    m, J, Xd = _measure(t, x, p, cfg)
+    m, J, Xd, Gx = _measure(t, x, p, cfg)
     rob, unc = p.robot, p.unc
     H, C = m.H, m.C
     Ct = _pair(functools.partial(coriolis_matrix, form="christoffel"))(rob, x.q, x.qd)
@@ -96,17 +100,15 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, 
     tau_ctrl, dz = _controller(p, m, x.ctrl, cfg)
     alpha = 1.0  # SMOBC adds the observer estimate Theta_r to its torque
     chi = x.qd - x.delta
-    G = smo_stiff_gain(p.smo, chi, exact)
+    theta_r, G = smo_terms(p.smo, C, chi, exact)
     theta_ns = -matvec(C, chi)  # non-stiff part of Theta_r
-    Ht_inv = jnp.linalg.inv(Ht)
-    H_inv = jnp.linalg.inv(H)
+    Ht_inv = inv2(Ht)
+    H_inv = inv2(H)
     a_q = matvec(Ht_inv, tau_ctrl + alpha * theta_ns + rest)
     feed = tau_ext if cfg.force_feedback else jnp.zeros_like(tau_ext)
     a_delta = matvec(H_inv, tau_ctrl + alpha * theta_ns + feed - matvec(C, x.delta))
     P, R = alpha * Ht_inv, (1.0 - alpha) * H_inv
-    Gx = kobs_stiff_gain(p.kobs, m.xtilde, m.qd_norm, exact)
 
-    theta_r = smo_output(p.smo, C, chi, exact)
     tau = tau_ctrl + alpha * theta_r
     qdd = a_q - matvec(P, G * chi)
     theta_true = tau + feed - matvec(H, qdd) - matvec(C, x.qd)

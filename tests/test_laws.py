@@ -56,7 +56,7 @@ def _exact_closed_loop(p, cfg, torque_fn):
 
     def qdd(q, qd):
         x = State(q, qd, qd, _pair(end_effector)(p.robot, q), jnp.zeros((2, 2)))  # Xtilde = 0
-        m, _, _ = _measure(jnp.zeros(()), x, p, cfg)
+        m, _, _, _ = _measure(jnp.zeros(()), x, p, cfg)
         tau, _ = torque_fn(m)
         return jnp.linalg.solve(m.H, (tau - matvec(m.C, qd))[..., None])[..., 0]
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from smojax._math import inv2
 from smojax._types import Array
 
 
@@ -37,7 +38,7 @@ def dls_inverse(J: Array, damping) -> Array:
     """
     rho2 = jnp.broadcast_to(jnp.asarray(damping) ** 2, J.shape[:1])
     JJt = matmul(J, transpose(J)) + rho2[:, None, None] * jnp.eye(J.shape[-1], dtype=J.dtype)
-    return matmul(transpose(J), jnp.linalg.inv(JJt))
+    return matmul(transpose(J), inv2(JJt))
 
 
 def inv_dot(Jinv: Array, J_dot: Array) -> Array:

@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from smojax._math import phi, phi_prime, spow
+from smojax._math import phi, phi_and_prime, spow
 from smojax._types import Array
 from smojax.controllers._common import matvec, other
 from smojax.state import Measurements
@@ -88,13 +88,10 @@ def torque(g: JointGains, m: Measurements, z: Array, variant: str) -> tuple[Arra
     ed = other(m.qd) - m.qd
     k1, k2, k3 = g.k1[:, None], g.k2[:, None], g.k3[:, None]
     dz = jnp.zeros_like(z)
-    if variant == "passive":
-        qhat = k1 * phi(e, g.sigma2, g.lam)
-        qhat_dot = k1 * phi_prime(e, g.sigma2, g.lam) * ed
-        spring = k2 * e
-    elif variant == "feedforward":
-        qhat = other(m.qd) + k1 * phi(e, g.sigma2, g.lam)
-        qhat_dot = k1 * phi_prime(e, g.sigma2, g.lam) * ed
+    if variant in ("passive", "feedforward"):
+        ph, php = phi_and_prime(e, g.sigma2, g.lam)
+        qhat = k1 * ph + (other(m.qd) if variant == "feedforward" else 0.0)
+        qhat_dot = k1 * php * ed
         spring = k2 * e
     elif variant == "printed":
         qhat = _printed_qhat(g, m)

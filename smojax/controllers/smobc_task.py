@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from smojax._math import phi, phi_prime, spow, ssign
+from smojax._math import phi_and_prime, spow, ssign
 from smojax._types import Array
 from smojax.controllers._common import dls_inverse, inv_dot, matvec, other, transpose
 from smojax.observers import KinObsGains
@@ -80,26 +80,27 @@ def default_gains() -> TaskGains:
 def _reference(g: TaskGains, kobs: KinObsGains, m: Measurements, variant: str, exact_sign: bool):
     eps = other(m.x) - m.x
     jinv = dls_inverse(m.jbar, g.rho)
+    ph, php = phi_and_prime(eps, g.sigma4, g.lam)
     if variant == "passive":
         k = g.k4c[:, None]
-        w = k * phi(eps, g.sigma4, g.lam) - m.kin_inj
+        w = k * ph - m.kin_inj
     elif variant == "mutual":
         k = g.k4c[:, None]
-        w = other(m.xhat_dot) + k * phi(eps, g.sigma4, g.lam) - m.kin_inj
+        w = other(m.xhat_dot) + k * ph - m.kin_inj
     elif variant == "printed":
         k = kobs.k4[:, None]
         sw = kobs.c4[:, None] * m.qd_norm[:, None] * ssign(m.xtilde, kobs.mu, exact_sign)
-        w = m.xhat_dot + k * phi(eps, g.sigma4, g.lam) - sw
+        w = m.xhat_dot + k * ph - sw
     else:
         raise ValueError(f"smobc_task variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
-    return eps, jinv, w, k
+    return eps, jinv, w, k, php
 
 
 def init(g: TaskGains, kobs: KinObsGains, m: Measurements, variant: str, exact_sign: bool = False) -> Array:
     """Controller state: the derivative-filter state (2, 2) (used by the filtered variants)."""
     if variant in ("passive", "mutual"):
         return jnp.zeros_like(m.q)
-    _, jinv, w, _ = _reference(g, kobs, m, variant, exact_sign)
+    _, jinv, w, _, _ = _reference(g, kobs, m, variant, exact_sign)
     return matvec(jinv, w)
 
 
@@ -107,12 +108,12 @@ def torque(
     g: TaskGains, kobs: KinObsGains, m: Measurements, z: Array, variant: str, exact_sign: bool = False
 ) -> tuple[Array, Array]:
     """Control torque without ``Theta_r`` and the controller-state derivative, (2, 2) each."""
-    eps, jinv, w, k = _reference(g, kobs, m, variant, exact_sign)
+    eps, jinv, w, k, php = _reference(g, kobs, m, variant, exact_sign)
     qhat = matvec(jinv, w)
     dz = jnp.zeros_like(z)
     if variant in ("passive", "mutual"):
         eps_dot = other(m.xhat_dot) - m.xhat_dot
-        qhat_dot = matvec(inv_dot(jinv, m.jbar_dot), w) + matvec(jinv, k * phi_prime(eps, g.sigma4, g.lam) * eps_dot)
+        qhat_dot = matvec(inv_dot(jinv, m.jbar_dot), w) + matvec(jinv, k * php * eps_dot)
     else:
         qhat_dot = (qhat - z) / g.Tf
         dz = qhat_dot
