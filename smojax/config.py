@@ -287,8 +287,6 @@ def _static_values(file, key, ax, ck, allowed_config):
             _number(file, f"{key}.values", v, positive=True)
         if ck == "force_feedback" and not isinstance(v, bool):
             raise _err(file, f"{key}.values", v, "true or false")
-    if len(set(map(repr, vals))) != len(vals):
-        raise _err(file, f"{key}.values", vals, "values of a static axis must be distinct")
     return tuple(vals)
 
 

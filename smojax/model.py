@@ -149,3 +149,52 @@ def inverse_kinematics(robot: Robot, x: Array, elbow: float = 1.0) -> Array:
 def reach(robot: Robot) -> tuple[Array, Array]:
     """Inner and outer radius of the reachable annulus, ``|l1 - l2|`` and ``l1 + l2`` [m]."""
     return jnp.abs(robot.l1 - robot.l2), robot.l1 + robot.l2
+
+
+# ----------------------------------------------------------------------------- regressors
+# Linear parameterisations used by the adaptive baselines (docs/baselines.md).
+
+
+def dynamic_parameters_ext(robot: Robot) -> Array:
+    """``theta_d = [d1, d2, d3, d4, grav * eps2]``: the parameters of :func:`dynamic_regressor`.
+
+    The printed gravity holds the constant ``grav * eps2 * c1``, so a fifth parameter
+    makes ``H qdd_r + C qd_r + g`` exactly linear (printed gravity form).
+    """
+    return jnp.concatenate([dynamic_params(robot), jnp.stack([robot.grav * robot.eps2])])
+
+
+def dynamic_regressor(grav, q: Array, qd: Array, v: Array, a: Array) -> Array:
+    """``Y_d`` (2, 5) with ``Y_d theta_d = H a + C(q, qd) v + g(q)`` (Christoffel C, printed g).
+
+    Args:
+      grav: gravitational acceleration [m/s^2]. q, qd: joint state. v, a: reference
+        velocity and acceleration (2,).
+    """
+    c1, c2, s2 = jnp.cos(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
+    c12, s12 = jnp.cos(q[0] + q[1]), jnp.sin(q[0] + q[1])
+    w = qd[1] * v[0] + (qd[0] + qd[1]) * v[1]
+    z = jnp.zeros_like(c1)
+    row1 = jnp.stack([
+        a[0] + grav * c1,
+        a[1] - grav * c1,
+        2 * c2 * a[0] + c2 * a[1] - s2 * w + grav * c12,
+        2 * s2 * a[0] + s2 * a[1] + c2 * w + grav * s12,
+        c1,
+    ])
+    row2 = jnp.stack([
+        z,
+        a[0] + a[1],
+        c2 * a[0] + s2 * qd[0] * v[0] + grav * c12,
+        s2 * a[0] - c2 * qd[0] * v[0] + grav * s12,
+        z,
+    ])
+    return jnp.stack([row1, row2])
+
+
+def kinematic_regressor(q: Array, qd: Array) -> Array:
+    """``Y_k`` (2, 2) with ``Y_k [l1, l2] = J(q) qd`` (the task velocity is linear in the lengths)."""
+    s1, c1 = jnp.sin(q[0]), jnp.cos(q[0])
+    s12, c12 = jnp.sin(q[0] + q[1]), jnp.cos(q[0] + q[1])
+    w12 = qd[0] + qd[1]
+    return jnp.array([[-s1 * qd[0], -s12 * w12], [c1 * qd[0], c12 * w12]])

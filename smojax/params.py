@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from smojax._types import DTYPES, Array
-from smojax.controllers import smobc_joint, smobc_task
+from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
 from smojax.metrics import Bands, default_bands
 from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
 from smojax.observers import KinObsGains, SMOGains, default_kobs_gains, paper_smo_gains
@@ -31,7 +31,13 @@ from smojax.uncertainty import (
     no_wall,
 )
 
-CONTROLLERS = {"smobc_joint": smobc_joint.VARIANTS, "smobc_task": smobc_task.VARIANTS}
+CONTROLLERS = {
+    "smobc_joint": smobc_joint.VARIANTS,
+    "smobc_task": smobc_task.VARIANTS,
+    "nac": nac.VARIANTS,
+    "afc": afc.VARIANTS,
+    "pd": pd.VARIANTS,
+}
 INTEGRATORS = ("euler", "rk4", "semi_implicit")
 SIGNS = ("smooth", "exact")
 
@@ -53,6 +59,7 @@ class Params(NamedTuple):
       smo: dynamics-observer gains. kobs: kinematic-observer gains.
       joint: joint-space controller gains. task: task-space controller gains.
       init: initial state. bands: metric bands and divergence limit.
+      nac, afc, pd: gains of the baseline controllers (docs/baselines.md).
     """
 
     robot: Robot
@@ -66,6 +73,9 @@ class Params(NamedTuple):
     task: smobc_task.TaskGains
     init: InitialState
     bands: Bands
+    nac: nac.NACGains
+    afc: afc.AFCGains
+    pd: pd.PDGains
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +83,9 @@ class SimConfig:
     """Static configuration of a simulation (hashable; a change recompiles).
 
     Attributes:
-      controller: ``"smobc_joint"`` or ``"smobc_task"``.
-      variant: controller variant (see the controller modules); ``"passive"`` is the default.
+      controller: ``"smobc_joint"``, ``"smobc_task"`` or a baseline, ``"nac"``, ``"afc"``, ``"pd"``.
+      variant: controller variant (see the controller modules); ``None`` picks the
+        controller's default (``"passive"`` for SMOBC).
       integrator: ``"semi_implicit"`` (default), ``"rk4"`` or ``"euler"``.
       dt: step [s]. horizon: simulated time [s]; ``horizon / dt`` must be an integer.
       save_every: keep every k-th sample of the trajectory, or ``None`` for none.
@@ -86,7 +97,7 @@ class SimConfig:
     """
 
     controller: str = "smobc_task"
-    variant: str = "passive"
+    variant: str | None = None
     integrator: str = "semi_implicit"
     dt: float = 1e-3
     horizon: float = 20.0
@@ -103,6 +114,8 @@ class SimConfig:
 
         if self.controller not in CONTROLLERS:
             bad("controller", self.controller, ", ".join(CONTROLLERS))
+        if self.variant is None:
+            object.__setattr__(self, "variant", CONTROLLERS[self.controller][0])
         if self.variant not in CONTROLLERS[self.controller]:
             bad("variant", self.variant, f"for {self.controller}: " + ", ".join(CONTROLLERS[self.controller]))
         if self.integrator not in INTEGRATORS:
@@ -137,7 +150,13 @@ class SimConfig:
     @property
     def space(self) -> str:
         """``"joint"`` or ``"task"``: the space the controller regulates."""
-        return "joint" if self.controller == "smobc_joint" else "task"
+        joint = self.controller == "smobc_joint" or (self.controller == "pd" and self.variant == "joint")
+        return "joint" if joint else "task"
+
+    @property
+    def uses_observer(self) -> bool:
+        """Whether the controller adds the dynamics observer's estimate (SMOBC) to its torque."""
+        return self.controller.startswith("smobc")
 
 
 def default_params() -> Params:
@@ -156,4 +175,7 @@ def default_params() -> Params:
         task=smobc_task.default_gains(),
         init=InitialState(z, z),
         bands=default_bands(),
+        nac=nac.default_gains(),
+        afc=afc.default_gains(),
+        pd=pd.default_gains(),
     )

@@ -147,11 +147,12 @@ def fig_kinematic_observer(tr, t_detail: float = 0.5, t_steady: float = 5.0) -> 
     return fig
 
 
-def fig_scenarios(runs: dict) -> plt.Figure:
+def fig_scenarios(runs: dict, log: bool = False, band_mm: float = 1.0) -> plt.Figure:
     """Fig. 8: position errors per controller (columns) and scenario (rows).
 
     Args:
       runs: ``{(scenario, controller): trajectory dict}``.
+      log: plot ``|eps_a|`` on a log scale (with the settling band) instead of its components.
     """
     scenarios = sorted({k[0] for k in runs})
     controllers = list(dict.fromkeys(k[1] for k in runs))
@@ -164,8 +165,13 @@ def fig_scenarios(runs: dict) -> plt.Figure:
             if tr is None:
                 a.set_visible(False)
                 continue
-            for k in range(2):
-                a.plot(tr["t"], tr["eps"][:, 0, k] * 1e3, label=f"$\\varepsilon_{{{'xy'[k]}}}$")
+            if log:
+                a.semilogy(tr["t"], np.linalg.norm(tr["eps"][:, 0], axis=-1) * 1e3, label=r"$|\varepsilon_a|$")
+                a.axhline(band_mm, color="0.5", ls="--", label=f"{band_mm:g} mm band")
+                a.set_ylim(1e-5, 2e3)
+            else:
+                for k in range(2):
+                    a.plot(tr["t"], tr["eps"][:, 0, k] * 1e3, label=f"$\\varepsilon_{{{'xy'[k]}}}$")
             a.set_title(f"{c}, {s.upper()}")
             a.set_xlabel("t [s]")
             a.set_ylabel("position error [mm]")
@@ -200,13 +206,15 @@ def metric_label(name: str) -> str:
 
 def _axis_coord(ds, dim):
     """The values along ``dim`` (its first axis coordinate) and whether it is log-spaced."""
-    for name, c in ds.coords.items():
-        if c.dims == (dim,) and name != "time":
-            v = np.asarray(c.values)
-            if not np.issubdtype(v.dtype, np.number):
-                return name, np.arange(len(v), dtype=float), False, [str(x) for x in v]
-            return name, v.astype(float), bool(int(c.attrs.get("log", 0))), None
-    return dim, np.arange(ds.sizes[dim], dtype=float), False, None
+    along = [(name, c) for name, c in ds.coords.items() if c.dims == (dim,) and name != "time"]
+    if not along:
+        return dim, np.arange(ds.sizes[dim], dtype=float), False, None
+    name, c = along[0]
+    v = np.asarray(c.values)
+    if not np.issubdtype(v.dtype, np.number):  # categorical: label with every zipped coordinate
+        labels = ["/".join(str(np.asarray(cc.values)[i]) for _, cc in along) for i in range(len(v))]
+        return (dim if len(along) > 1 else name), np.arange(len(v), dtype=float), False, labels
+    return name, v.astype(float), bool(int(c.attrs.get("log", 0))), None
 
 
 def _reduce_to(arr: np.ndarray, dims: list, keep: list, how: str):

@@ -40,7 +40,8 @@ TABLE_COLUMNS = (
     "eps_ss_y_mm",
     "t_settle_s",
 )
-CONTROLLER_LABEL = {"smobc_task": "SMOBC", "smobc_joint": "SMOBC"}
+CONTROLLER_LABEL = {"smobc_task": "SMOBC", "smobc_joint": "SMOBC", "nac": "NAC", "afc": "AFC", "pd": "P+d"}
+TABLE_CONTROLLERS = ("smobc_task", "nac", "afc", "pd")
 
 
 def _traj_dict(res) -> dict:
@@ -97,6 +98,7 @@ def write_table(rows: list[dict], out: str) -> None:
         "mean over the samples after settling; `t_settle` the time after which |eps_a| stays within",
         "the 1 mm band. The paper's `|eps|_d(1)`, `|eps|_d(2)` are read as scenarios S1, S2 (its",
         "`|t|_d` is one number for both); see docs/paper-notes.md, P14 for the other readings.",
+        "NAC, AFC and P+d are smojax's reconstructions (docs/baselines.md), not the cited papers' code.",
         "",
         "| scenario | controller | status | eps_d [mm] | eps_ss [mm] | t_settle [s] | paper eps_d [mm] | paper t_d [s] |",
         "|---|---|---|---|---|---|---|---|",
@@ -140,13 +142,18 @@ def reproduce(out: str, verbose: bool = True) -> list[dict]:
 
     rows, runs = [], {}
     for scen in ("s1", "s2"):
-        _, cfg, res = run_scenario(scen)
-        rows.append(_row(scen, cfg, res))
-        runs[(scen, rows[-1]["controller"])] = _traj_dict(res)
-        summary[scen] = {k: float(v) for k, v in res.metrics._asdict().items()} | {"status": STATUS_NAMES[int(res.status)]}
-        log(f"{scen.upper()}: status {rows[-1]['status']}, eps_d {rows[-1]['eps_d_mm']:.3g} mm, "
-            f"eps_ss {rows[-1]['eps_ss_mm']:.3g} mm, t_settle {rows[-1]['t_settle_s']:.3g} s")
+        for ctrl in TABLE_CONTROLLERS:
+            _, cfg, res = run_scenario(scen, controller=ctrl, save_every=10)
+            rows.append(_row(scen, cfg, res))
+            label = rows[-1]["controller"]
+            runs[(scen, label)] = _traj_dict(res)
+            summary[f"{scen}/{label}"] = {k: float(v) for k, v in res.metrics._asdict().items()} | {
+                "status": STATUS_NAMES[int(res.status)]}
+            log(f"{scen.upper()} {label}: status {rows[-1]['status']}, eps_d {rows[-1]['eps_d_mm']:.3g} mm, "
+                f"eps_ss {rows[-1]['eps_ss_mm']:.3g} mm, final {float(res.metrics.eps_final_mm):.3g} mm, "
+                f"t_settle {rows[-1]['t_settle_s']:.3g} s")
     plots.save(plots.fig_scenarios(runs), os.path.join(out, "fig8_scenarios.png"))
+    plots.save(plots.fig_scenarios(runs, log=True), os.path.join(out, "fig8_scenarios_log.png"))
     write_table(rows, out)
     with open(os.path.join(out, "metrics.json"), "w") as f:
         json.dump(summary, f, indent=2, allow_nan=True)

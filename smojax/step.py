@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from smojax._math import inv2
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
-from smojax.controllers import smobc_joint, smobc_task
+from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
 from smojax.controllers._common import matvec, transpose
 from smojax.integrators import INTEGRATORS
 from smojax.metrics import Acc
@@ -55,9 +55,9 @@ def _measure(t, x: State, p: Params, cfg: SimConfig):
     jbar_dot = _pair(jacobian_dot)(nom, x.q, x.qd)
     xtilde = x.xhat - X
     qd_norm = smooth_norm(x.qd)
-    if cfg.space == "task":
+    if cfg.controller == "smobc_task":
         inj, Gx = kobs_terms(p.kobs, xtilde, qd_norm, exact)
-    else:  # joint-space laws do not use the kinematic observer: it is not run
+    else:  # only task-space SMOBC uses the kinematic observer; elsewhere it is not run
         inj, Gx = jnp.zeros_like(xtilde), jnp.zeros_like(xtilde)
     f_ext = jnp.stack([human_force(p.human, t), wall_force(p.wall, X[1], Xd[1])])
     m = Measurements(t, x.q, x.qd, X, H, C, jbar, jbar_dot, matvec(jbar, x.qd) + inj, inj, xtilde, qd_norm, f_ext)
@@ -66,9 +66,16 @@ def _measure(t, x: State, p: Params, cfg: SimConfig):
 
 def _controller(p: Params, m: Measurements, z, cfg: SimConfig):
     exact = cfg.sign == "exact"
-    if cfg.controller == "smobc_joint":
+    c = cfg.controller
+    if c == "smobc_joint":
         return smobc_joint.torque(p.joint, m, z, cfg.variant)
-    return smobc_task.torque(p.task, p.kobs, m, z, cfg.variant, exact)
+    if c == "smobc_task":
+        return smobc_task.torque(p.task, p.kobs, m, z, cfg.variant, exact)
+    if c == "nac":
+        return nac.torque(p.nac, p.robot, m, z, cfg.variant)
+    if c == "afc":
+        return afc.torque(p.afc, m, z, cfg.variant)
+    return pd.torque(p.pd, p.robot, m, cfg.variant), jnp.zeros_like(z)
 
 
 def init_state(p: Params, cfg: SimConfig) -> State:
@@ -76,10 +83,17 @@ def init_state(p: Params, cfg: SimConfig) -> State:
     q0, qd0 = p.init.q0, p.init.qd0
     x0 = State(q0, qd0, qd0, _pair(end_effector)(p.robot, q0), jnp.zeros_like(q0))
     m, _, _, _ = _measure(jnp.zeros((), q0.dtype), x0, p, cfg)
-    if cfg.controller == "smobc_joint":
+    c = cfg.controller
+    if c == "smobc_joint":
         z0 = smobc_joint.init(p.joint, m, cfg.variant)
-    else:
+    elif c == "smobc_task":
         z0 = smobc_task.init(p.task, p.kobs, m, cfg.variant, cfg.sign == "exact")
+    elif c == "nac":
+        z0 = nac.init(p.robot, nominal_robot(p), cfg.variant)
+    elif c == "afc":
+        z0 = afc.init(q0, cfg.variant)
+    else:
+        z0 = jnp.zeros_like(q0)
     return x0._replace(ctrl=z0)
 
 
@@ -98,7 +112,7 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, 
     rest = tau_ext - (1.0 + unc.rel_C)[:, None] * matvec(Ct, x.qd) - g - fric - theta_extra(p.theta, t) + dist
 
     tau_ctrl, dz = _controller(p, m, x.ctrl, cfg)
-    alpha = 1.0  # SMOBC adds the observer estimate Theta_r to its torque
+    alpha = 1.0 if cfg.uses_observer else 0.0  # SMOBC adds Theta_r; baselines only monitor it
     chi = x.qd - x.delta
     theta_r, G = smo_terms(p.smo, C, chi, exact)
     theta_ns = -matvec(C, chi)  # non-stiff part of Theta_r

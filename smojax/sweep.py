@@ -264,6 +264,8 @@ def default_chunk_size(sw: Sweep, n_devices: int) -> int:
             per_setting += (sw.config.n_steps // sw.config.save_every) * 48 * 8
         size = int(sw.spec.memory_budget_mb * 2**20 // per_setting)
         size = max(1, min(size, 8192, sw.combo_size))
+        # balance the chunks so that padding the last one wastes little
+        size = math.ceil(sw.combo_size / math.ceil(sw.combo_size / size))
     return int(math.ceil(size / n_devices) * n_devices)
 
 

@@ -1,5 +1,5 @@
 """Controllers: each module has a gains PyTree, ``init`` and ``torque`` of one signature."""
 
-from smojax.controllers import smobc_joint, smobc_task
+from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
 
-__all__ = ["smobc_joint", "smobc_task"]
+__all__ = ["smobc_joint", "smobc_task", "nac", "afc", "pd"]

@@ -1,0 +1,217 @@
+"""Throughput of the smojax engine against hand-written baselines on the same step mathematics.
+
+Usage::
+
+    python benchmarks/throughput.py [--quick] [--json FILE]
+
+Workload: Section 4.1's closed loop (joint-space passive SMOBC, dynamics observer,
+default uncertainty) at each integrator's working step: ``dt = 1 ms`` for the
+semi-implicit scheme, ``0.1 ms`` for Euler and RK4 (their measured stability limit is
+0.2 ms, docs/integrators.md). Compared, in one process:
+
+* ``smojax``: ``simulate_batch`` (one ``jit(vmap(scan))``, metrics and status included),
+  at B = 1, 64, 1024, 8192, float32 and float64, each integrator;
+* ``numpy``: the same step written out by hand and vectorised over the batch
+  (``benchmarks/_reference.py``; no metrics);
+* ``numba``: that code compiled with ``numba.njit(parallel=True)``, when numba is installed;
+* ``scipy``: ``solve_ivp`` (LSODA, rtol 1e-6, atol 1e-9) on one setting of the same
+  continuous vector field, reported as equivalent 1 ms steps per second.
+
+Reported: setting-steps per second, ratios to numpy at the same batch size and dtype,
+compile time, peak resident memory, and XLA's cost analysis of one vmapped step
+(FLOPs and transcendentals per setting-step). The numpy and smojax trajectories are
+checked against each other before timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+import _reference as ref  # noqa: E402
+
+from smojax import broadcast_params, scenario, simulate, simulate_batch  # noqa: E402
+from smojax.metrics import init as metrics_init  # noqa: E402
+from smojax.simulate import _compiled  # noqa: E402
+from smojax.step import initial_carry, make_step  # noqa: E402
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+DT = {"semi_implicit": 1e-3, "euler": 1e-4, "rk4": 1e-4}
+
+
+def _steps_for(batch: int, quick: bool) -> int:
+    work = 2e6 if quick else 8e6  # setting-steps per timed run
+    return int(min(5000, max(200, work // batch)))
+
+
+def check_reference():
+    """numpy reference == smojax (semi-implicit and Euler) over 200 steps."""
+    p, cfg = scenario("joint", horizon=0.2)
+    P = ref.params_from(p)
+    out = {}
+    for integ, semi in (("semi_implicit", True), ("euler", False)):
+        dt = DT[integ]
+        _, c = scenario("joint", horizon=200 * dt, integrator=integ, dt=dt)
+        q = np.asarray(simulate(p, c).final.q)
+        s = ref.run_numpy(P, ref.initial_state(p, 1), dt, 200, semi)
+        qn = np.array([[s[0][0], s[1][0]], [s[6][0], s[7][0]]])
+        out[integ] = float(np.max(np.abs(q - qn)))
+    return out
+
+
+def bench_smojax(batch, dtype, integrator, quick):
+    n = _steps_for(batch, quick)
+    p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype)
+    bp = broadcast_params(p, batch)
+    t0 = time.perf_counter()
+    jax.block_until_ready(simulate_batch(bp, cfg))
+    compile_s = time.perf_counter() - t0
+    reps, best = (1 if quick else 2), float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(simulate_batch(bp, cfg))
+        best = min(best, time.perf_counter() - t0)
+    cost = step_cost(p, cfg, min(batch, 256))
+    return dict(setting_steps_per_s=batch * n / best, compile_s=compile_s - best, n_steps=n, **cost)
+
+
+def step_cost(p, cfg, batch):
+    """XLA cost analysis of one vmapped step (per setting-step)."""
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, cfg.dtype), p)
+    step = make_step(p, cfg)
+    carry = initial_carry(p, cfg, metrics_init(jnp.dtype(cfg.dtype)))
+    cb = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), carry)
+    f = jax.jit(jax.vmap(lambda c: step(c, None)[0]))
+    ca = f.lower(cb).compile().cost_analysis()
+    ca = ca[0] if isinstance(ca, list) else ca
+    return {"flops_per_step": ca.get("flops", float("nan")) / batch,
+            "transcendentals_per_step": ca.get("transcendentals", float("nan")) / batch}
+
+
+def bench_numpy(batch, dtype, integrator, quick):
+    n = max(20, _steps_for(batch, quick) // 10)
+    p, _ = scenario("joint")
+    P = tuple(np.asarray(x, dtype=dtype) for x in ref.params_from(p))
+    s = ref.initial_state(p, batch, dtype)
+    semi = integrator == "semi_implicit"
+    t0 = time.perf_counter()
+    ref.run_numpy(P, s, dtype(DT[integrator]), n, semi)
+    return dict(setting_steps_per_s=batch * n / (time.perf_counter() - t0), n_steps=n)
+
+
+_NUMBA = None
+
+
+def bench_numba(batch, dtype, integrator, quick):
+    global _NUMBA
+    if _NUMBA is None:
+        _NUMBA = ref.numba_runner() or False
+    if not _NUMBA:
+        return None
+    n = _steps_for(batch, quick)
+    p, _ = scenario("joint")
+    P = tuple(np.asarray(x, dtype=dtype) for x in ref.params_from(p))
+    S = np.stack(ref.initial_state(p, batch, dtype))
+    semi = integrator == "semi_implicit"
+    t0 = time.perf_counter()
+    _NUMBA(P, S.copy(), dtype(DT[integrator]), 2, semi)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _NUMBA(P, S.copy(), dtype(DT[integrator]), n, semi)
+    return dict(setting_steps_per_s=batch * n / (time.perf_counter() - t0), compile_s=compile_s, n_steps=n)
+
+
+def bench_scipy(horizon=0.5):
+    from scipy.integrate import solve_ivp
+
+    from smojax.integrators import full_derivative
+    from smojax.state import State
+    from smojax.step import init_state, vector_field
+
+    p, cfg = scenario("joint", horizon=horizon)
+    x0 = init_state(p, cfg)
+    flat0, unravel = jax.flatten_util.ravel_pytree(x0)
+
+    # the same continuous vector field, evaluated through numpy-side calls of a jitted function
+    @jax.jit
+    def f(t, y):
+        x = unravel(y)
+        dx, st, _ = vector_field(t, x, p, cfg)
+        return jax.flatten_util.ravel_pytree(full_derivative(x, dx, st))[0]
+
+    f(0.0, flat0)
+    t0 = time.perf_counter()
+    sol = solve_ivp(lambda t, y: np.asarray(f(t, y)), (0.0, horizon), np.asarray(flat0), method="LSODA", rtol=1e-6, atol=1e-9)
+    wall = time.perf_counter() - t0
+    assert isinstance(x0, State) and sol.success
+    return dict(setting_steps_per_s=(horizon / 1e-3) / wall, n_steps=int(horizon / 1e-3), nfev=int(sol.nfev))
+
+
+def main():
+    import jax.flatten_util  # noqa: F401
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer sizes and steps (under 3 minutes)")
+    ap.add_argument("--json", help="write the records to this file")
+    args = ap.parse_args()
+    batches = [1, 64, 8192] if args.quick else [1, 64, 1024, 8192]
+    integrators = ["semi_implicit", "euler"] if args.quick else ["semi_implicit", "euler", "rk4"]
+    dev = jax.devices()[0]
+    print(f"device: {dev.platform} {dev.device_kind} x{len(jax.devices())}, cores: {os.cpu_count()}")
+    chk = check_reference()
+    print("reference check (max |q_smojax - q_numpy| after 200 steps):", chk)
+    if not all(v < 1e-9 for v in chk.values()):
+        raise SystemExit("the numpy reference does not match smojax; timings would compare different mathematics")
+    records = []
+    t_start = time.perf_counter()
+    for dtype_name in ("float64", "float32"):
+        dtype = np.dtype(dtype_name).type
+        for integ in integrators:
+            for B in batches:
+                row = {"dtype": dtype_name, "batch": B, "integrator": integ}
+                s = bench_smojax(B, dtype_name, integ, args.quick)
+                records.append({"impl": "smojax", **row, **s, "peak_rss_mb": _peak_mb()})
+                base = None
+                if integ != "rk4":
+                    nres = bench_numpy(B, dtype, integ, args.quick)
+                    base = nres["setting_steps_per_s"]
+                    records.append({"impl": "numpy", **row, **nres})
+                    nb = bench_numba(B, dtype, integ, args.quick)
+                    if nb:
+                        records.append({"impl": "numba", **row, **nb})
+                ratio = f"{s['setting_steps_per_s'] / base:6.2f}x numpy" if base else ""
+                nbs = f", numba {records[-1]['setting_steps_per_s']:.3g}" if integ != "rk4" and records[-1]["impl"] == "numba" else ""
+                print(f"{dtype_name} {integ:13s} B={B:5d}: smojax {s['setting_steps_per_s']:.3g} setting-steps/s "
+                      f"({ratio}{nbs}), compile {s['compile_s']:.1f} s, "
+                      f"{s['flops_per_step']:.0f} flops and {s['transcendentals_per_step']:.0f} transcendentals per setting-step",
+                      flush=True)
+    sc = bench_scipy()
+    records.append({"impl": "scipy", "dtype": "float64", "batch": 1, "integrator": "LSODA", **sc})
+    one = next(r for r in records if r["impl"] == "smojax" and r["batch"] == max(batches) and r["dtype"] == "float64"
+               and r["integrator"] == "semi_implicit")
+    print(f"scipy solve_ivp (LSODA) one setting: {sc['setting_steps_per_s']:.3g} equivalent steps/s; smojax at "
+          f"B={one['batch']} per setting-step is {one['setting_steps_per_s'] / sc['setting_steps_per_s']:.0f}x faster")
+    print(f"peak RSS {_peak_mb():.0f} MB, total {time.perf_counter() - t_start:.0f} s")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(records, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""AFC baseline: adaptive fuzzy approximation of the unknown dynamics, task-space bilateral.
+
+A reconstruction (docs/baselines.md) in the adaptive-fuzzy family: the unknown
+``H qdd_r + C qd_r + g`` of each joint is approximated by ``W_j^T xi(q)`` with
+normalised Gaussian memberships on a fixed grid over ``(q1, q2)`` (``N_MF`` per joint,
+``N_MF**2`` rules), adapted with sigma-modification; a boundary-layer robust term
+covers the approximation error. The reference is :mod:`._taskref` on the *nominal*
+Jacobian (no kinematic adaptation)::
+
+    tau_i = W_i xi(q_i) - Kd s - k_r sat(s / phi) + Jbar^T Kp eps_i
+    W_i'  = -gamma (s xi^T + sigma W_i)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from smojax._types import Array
+from smojax.controllers._common import matvec, transpose
+from smojax.controllers._taskref import task_reference
+
+N_MF = 5  # memberships per joint angle: 25 rules per robot
+VARIANTS = ("default",)
+_CENTERS = jnp.linspace(-jnp.pi, jnp.pi, N_MF)
+
+
+class AFCGains(NamedTuple):
+    """AFC gains; per-robot leaves (2,).
+
+    Attributes:
+      lam: reference gain [1/s]. Kd: damping [N m s/rad]. Kp: task spring [N/m].
+      gamma: adaptation gain. sigma: sigma-modification [1/s]. k_r: robust gain [N m].
+      phi: boundary-layer width [rad/s] (scalar). width: membership width [rad] (scalar).
+      rho: DLS damping [m] (scalar).
+    """
+
+    lam: Array
+    Kd: Array
+    Kp: Array
+    gamma: Array
+    sigma: Array
+    k_r: Array
+    phi: Array
+    width: Array
+    rho: Array
+
+
+def default_gains() -> AFCGains:
+    """smojax's AFC gains (docs/baselines.md): lam = 3, Kd = 20, Kp = 100, gamma = 1000, sigma = 1e-4, k_r = 5."""
+    f = lambda v: jnp.full(2, v)  # noqa: E731
+    return AFCGains(f(3.0), f(20.0), f(100.0), f(1000.0), f(1e-4), f(5.0), jnp.asarray(0.05),
+                    jnp.asarray(2 * jnp.pi / (N_MF - 1)), jnp.asarray(1e-3))
+
+
+def basis(q: Array, width) -> Array:
+    """Normalised Gaussian memberships xi(q), shape (N_MF**2,) for one robot (sum 1)."""
+    g1 = jnp.exp(-0.5 * ((q[0] - _CENTERS) / width) ** 2)
+    g2 = jnp.exp(-0.5 * ((q[1] - _CENTERS) / width) ** 2)
+    w = (g1[:, None] * g2[None, :]).reshape(-1)
+    return w / jnp.sum(w)
+
+
+def init(q0: Array, variant: str) -> Array:
+    """Weights W (2 robots, 2 joints, N_MF**2 rules), zero."""
+    if variant not in VARIANTS:
+        raise ValueError(f"afc variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
+    return jnp.zeros(q0.shape + (N_MF * N_MF,), q0.dtype)
+
+
+def torque(g: AFCGains, m, W: Array, variant: str) -> tuple[Array, Array]:
+    """AFC torque (2, 2) and dW/dt."""
+    ref = task_reference(m.x, m.qd, m.jbar, m.jbar_dot, g.lam, g.rho)
+    xi = jax.vmap(basis, in_axes=(0, None))(m.q, g.width)  # (2, R)
+    sat = jnp.clip(ref.s / g.phi, -1.0, 1.0)
+    tau = jnp.einsum("rjk,rk->rj", W, xi) - g.Kd[:, None] * ref.s - g.k_r[:, None] * sat
+    tau = tau + matvec(transpose(m.jbar), g.Kp[:, None] * ref.eps)
+    dW = -g.gamma[:, None, None] * (ref.s[:, :, None] * xi[:, None, :] + g.sigma[:, None, None] * W)
+    return tau, dW

@@ -1,0 +1,47 @@
+"""P+d baseline: the classical passivity-based bilateral coordination, no observers.
+
+Variant ``"task"`` (default; for the task-space scenarios) is the transpose-Jacobian
+form, ``"joint"`` the joint-space form (Nuno-Ortega style), both with gravity
+compensation from the nominal model (printed gravity)::
+
+    task:   tau_i = Jbar_i^T Kp eps_i - Kd qd_i + g_nom(q_i)
+    joint:  tau_i = Kp_j e_i        - Kd qd_i + g_nom(q_i)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from smojax._types import Array
+from smojax.controllers._common import matvec, other, transpose
+from smojax.model import gravity
+
+VARIANTS = ("task", "joint")
+
+
+class PDGains(NamedTuple):
+    """P+d gains; per-robot leaves (2,): ``Kp`` task spring [N/m], ``Kp_joint`` [N m/rad], ``Kd`` [N m s/rad]."""
+
+    Kp: Array
+    Kp_joint: Array
+    Kd: Array
+
+
+def default_gains() -> PDGains:
+    """Kp = 1000 N/m (task), Kp_joint = 50 N m/rad, Kd = 50 N m s/rad (docs/baselines.md)."""
+    return PDGains(jnp.full(2, 1000.0), jnp.full(2, 50.0), jnp.full(2, 50.0))
+
+
+def torque(g: PDGains, robot, m, variant: str) -> Array:
+    """P+d torque (2, 2)."""
+    g_nom = jax.vmap(gravity)(robot, m.q)
+    if variant == "task":
+        spring = matvec(transpose(m.jbar), g.Kp[:, None] * (other(m.x) - m.x))
+    elif variant == "joint":
+        spring = g.Kp_joint[:, None] * (other(m.q) - m.q)
+    else:
+        raise ValueError(f"pd variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
+    return spring - g.Kd[:, None] * m.qd + g_nom
