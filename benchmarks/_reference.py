@@ -59,8 +59,8 @@ def _robot(t, dt, semi, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2):
     x1, x2 = w1 - dl1, w2 - dl2
     a1, a2 = np.abs(x1), np.abs(x2)
     p1, p2 = a1 ** s1[r], a2 ** s1[r]
-    G1 = K[r] + b1[r] / (a1 + mu[r]) + b2[r] * p1 / np.maximum(a1, FLOOR)
-    G2 = K[r] + b1[r] / (a2 + mu[r]) + b2[r] * p2 / np.maximum(a2, FLOOR)
+    G1 = K[r] + b1[r] / (a1 + mu[r]) + b2[r] * ((a1 > 0) * p1 / np.maximum(a1, FLOOR) + (a1 == 0) * FLOOR ** (s1[r] - 1.0))
+    G2 = K[r] + b1[r] / (a2 + mu[r]) + b2[r] * ((a2 > 0) * p2 / np.maximum(a2, FLOOR) + (a2 == 0) * FLOOR ** (s1[r] - 1.0))
     tn1 = -(C11 * x1 + C12 * x2)
     tn2 = -(C21 * x1)
     det = h11 * h22 - h12 * h12

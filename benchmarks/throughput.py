@@ -44,7 +44,6 @@ import _reference as ref  # noqa: E402
 
 from smojax import broadcast_params, scenario, simulate, simulate_batch  # noqa: E402
 from smojax.metrics import init as metrics_init  # noqa: E402
-from smojax.simulate import _compiled  # noqa: E402
 from smojax.step import initial_carry, make_step  # noqa: E402
 
 

@@ -63,7 +63,8 @@ def spow_and_gain(x, a, floor):
     """``(spow(x, a), |x|^(a-1))`` from one power evaluation (``|x|`` floored in the gain)."""
     nz, ax = _safe_abs(x)
     p = ax**a
-    return jnp.where(nz, jnp.sign(x) * p, jnp.zeros_like(x)), jnp.where(nz, p, 0.0) / jnp.maximum(jnp.abs(x), floor)
+    gain = jnp.where(nz, p / jnp.maximum(ax, floor), jnp.asarray(floor, x.dtype) ** (a - 1.0))
+    return jnp.where(nz, jnp.sign(x) * p, jnp.zeros_like(x)), gain
 
 
 def phi_and_prime(x, sigma, lam):

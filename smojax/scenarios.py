@@ -25,7 +25,7 @@ import numpy as np
 
 from smojax.model import inverse_kinematics
 from smojax.params import InitialState, Params, SimConfig, default_params
-from smojax.robots import Robot, unstack_pair, stack_pair
+from smojax.robots import Robot, stack_pair, unstack_pair
 from smojax.uncertainty import paper_human_force, theta_s1, theta_s2
 
 SCENARIOS = ("joint", "task", "s1", "s2")

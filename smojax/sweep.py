@@ -22,17 +22,16 @@ import warnings
 from typing import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from smojax import config as cfgmod
+from smojax._types import DTYPES
 from smojax.config import ConfigError, SweepSpec
 from smojax.metrics import Metrics
-from smojax.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
 from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
+from smojax.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
 from smojax.scenarios import SCENARIOS, scenario
 from smojax.simulate import simulate_batch
-from smojax._types import DTYPES
 
 VIRTUAL_LEAVES = {"init.x_a": (2,), "init.x_b": (2,)}  # task-space initial positions [m]
 _MARGIN = 1e-3  # required distance of an initial position from the reach boundary [m]

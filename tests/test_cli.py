@@ -1,11 +1,8 @@
 """The command line, run as a user would (a real subprocess)."""
 
 import csv
-import os
 import subprocess
 import sys
-
-import pytest
 
 
 def _smojax(*args, cwd=None):

@@ -11,6 +11,7 @@ from smojax.controllers import smobc_joint, smobc_task
 from smojax.controllers._common import matvec
 from smojax.integrators import full_derivative
 from smojax.model import coriolis_matrix, end_effector, gravity, jacobian, mass_matrix
+from smojax.observers import smo_delta_dot
 from smojax.state import State
 from smojax.step import _measure, vector_field
 from smojax.uncertainty import no_uncertainty
@@ -39,6 +40,11 @@ def test_observer_error_identity_and_plant_equation():
         H = _pair(mass_matrix)(p.robot, q)
         chi_dot = full.qd - full.delta
         np.testing.assert_allclose(matvec(H, chi_dot), d.theta_err, rtol=1e-9, atol=1e-9)
+        # the split used by the integrators recombines to eq. (17) exactly
+        J_true = _pair(jacobian)(p.robot, q)
+        tau_in = d.tau + jnp.einsum("rji,rj->ri", J_true, d.f_ext)
+        C_obs = _pair(coriolis_matrix)(p.robot, q, qd)
+        np.testing.assert_allclose(full.delta, smo_delta_dot(p.smo, H, C_obs, qd - delta, delta, tau_in), rtol=1e-9, atol=1e-9)
         # plant: (1+rH) H qdd + (1+rC) C qd + g + Fc + theta_s - d = tau + J^T f
         unc = p.unc
         C = _pair(coriolis_matrix)(p.robot, q, qd)
@@ -116,9 +122,27 @@ def test_passive_task_law_lyapunov_identity():
 
 @pytest.mark.parametrize("exact", [False, True])
 def test_smo_frozen_gain_matches_output(exact):
-    from smojax.observers import paper_smo_gains, smo_output, smo_stiff_gain
+    from smojax.observers import (
+        default_kobs_gains,
+        kobs_injection,
+        kobs_stiff_gain,
+        kobs_terms,
+        paper_smo_gains,
+        smo_output,
+        smo_stiff_gain,
+        smo_terms,
+    )
 
     g = paper_smo_gains()
     chi = jnp.array([[0.3, -1e-4], [2e-6, -0.02]])
     C = jnp.zeros((2, 2, 2))
     np.testing.assert_allclose(-smo_stiff_gain(g, chi, exact) * chi, smo_output(g, C, chi, exact), rtol=1e-12)
+    th, G = smo_terms(g, C, chi, exact)
+    np.testing.assert_allclose(th, smo_output(g, C, chi, exact), rtol=1e-12)
+    np.testing.assert_allclose(G, smo_stiff_gain(g, chi, exact), rtol=1e-12)
+    k = default_kobs_gains()
+    xt, nq = jnp.array([[1e-3, -2e-7], [0.0, 5e-5]]), jnp.array([0.7, 1.3])
+    inj, Gx = kobs_terms(k, xt, nq, exact)
+    np.testing.assert_allclose(inj, kobs_injection(k, xt, nq, exact), rtol=1e-12)
+    np.testing.assert_allclose(Gx * xt, -inj, rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(Gx, kobs_stiff_gain(k, xt, nq, exact), rtol=1e-12)

@@ -1,6 +1,5 @@
 """Metric accumulators on synthetic signals, and the exogenous input models."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
