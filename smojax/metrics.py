@@ -9,12 +9,20 @@ time of the first sample after the *last* sample outside the band (``inf`` when
 the final sample is still outside). The steady-state mean is the mean error over
 the samples after settling, computed exactly in one pass by snapshotting the
 running sum whenever the error leaves the band (NaN when not settled).
+
+Differentiable surrogates (for gradient-based tuning): ``t_out_smooth_s`` is the
+smoothed time spent outside the band, ``sum_k dt * logistic((|err_k| - band) / T)``
+with temperature ``T`` (``Bands.smooth_mm`` / ``smooth_rad``): as ``T -> 0`` it tends to
+the total time outside the band, which equals the settling time when the error
+leaves the band once. ``tv_smooth_Nm`` is the total variation of ``tau`` with
+``|x|`` replaced by ``sqrt(x^2 + tv_eps^2) - tv_eps``.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
@@ -29,6 +37,8 @@ class Bands(NamedTuple):
       rel: relative band, a fraction of the initial error [-].
       t_obs: observer-error metrics are taken over ``t >= t_obs`` [s].
       qd_max: a setting is ``diverged`` once any ``|qd|`` exceeds this [rad/s].
+      smooth_mm, smooth_rad: temperatures of the smoothed time outside the band [mm], [rad].
+      tv_eps: smoothing of the total variation of tau [N m].
     """
 
     task_abs_mm: Array
@@ -36,10 +46,16 @@ class Bands(NamedTuple):
     rel: Array
     t_obs: Array
     qd_max: Array
+    smooth_mm: Array = 0.1
+    smooth_rad: Array = 1e-4
+    tv_eps: Array = 1e-3
 
 
 def default_bands() -> Bands:
-    return Bands(jnp.asarray(1.0), jnp.asarray(1e-3), jnp.asarray(0.0), jnp.asarray(1.0), jnp.asarray(200.0))
+    return Bands(
+        jnp.asarray(1.0), jnp.asarray(1e-3), jnp.asarray(0.0), jnp.asarray(1.0), jnp.asarray(200.0),
+        jnp.asarray(0.1), jnp.asarray(1e-4), jnp.asarray(1e-3),
+    )
 
 
 class ErrAcc(NamedTuple):
@@ -53,6 +69,7 @@ class ErrAcc(NamedTuple):
     total_at_out: Array
     comp_at_out: Array
     final: Array
+    t_out: Array
 
 
 class Acc(NamedTuple):
@@ -66,6 +83,7 @@ class Acc(NamedTuple):
     kin_max: Array
     effort: Array
     tv: Array
+    tv_smooth: Array
     tau_prev: Array
 
 
@@ -102,20 +120,22 @@ class Metrics(NamedTuple):
     xtilde_max_mm: Array
     effort_N2m2s: Array
     tv_tau_Nm: Array
+    t_out_smooth_s: Array
+    tv_smooth_Nm: Array
 
 
 def _err_init(dtype) -> ErrAcc:
     z = jnp.zeros((), dtype)
-    return ErrAcc(z, z, jnp.zeros(2, dtype), z, z, z, jnp.zeros((), jnp.int32), z, jnp.zeros(2, dtype), z)
+    return ErrAcc(z, z, jnp.zeros(2, dtype), z, z, z, jnp.zeros((), jnp.int32), z, jnp.zeros(2, dtype), z, z)
 
 
 def init(dtype) -> Acc:
     z = jnp.zeros((), dtype)
-    return Acc(jnp.zeros((), jnp.int32), _err_init(dtype), _err_init(dtype), z, z, z, z, z, z, z, jnp.zeros((2, 2), dtype))
+    return Acc(jnp.zeros((), jnp.int32), _err_init(dtype), _err_init(dtype), z, z, z, z, z, z, z, z, jnp.zeros((2, 2), dtype))
 
 
-def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel) -> ErrAcc:
-    err = jnp.sqrt(vec @ vec)
+def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel, temp) -> ErrAcc:
+    err = jnp.sqrt(vec @ vec + jnp.finfo(vec.dtype).tiny)
     comp = jnp.abs(vec)
     e0 = jnp.where(n == 0, err, a.e0)
     band = jnp.maximum(abs_band, rel * e0)
@@ -133,19 +153,22 @@ def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel) -> ErrAcc:
         total_at_out=jnp.where(out, total, a.total_at_out),
         comp_at_out=jnp.where(out, comp_t, a.comp_at_out),
         final=err,
+        t_out=a.t_out + dt * jax.nn.sigmoid((err - band) / temp),
     )
 
 
 def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
     """Fold the diagnostics of one sample (time ``t``) into the accumulator."""
     n = acc.n
-    task = _err_update(acc.task, d.eps[0] * 1e3, n, t, dt, bands.task_abs_mm, bands.rel)
-    joint = _err_update(acc.joint, d.e[0], n, t, dt, bands.joint_abs_rad, bands.rel)
+    task = _err_update(acc.task, d.eps[0] * 1e3, n, t, dt, bands.task_abs_mm, bands.rel, bands.smooth_mm)
+    joint = _err_update(acc.joint, d.e[0], n, t, dt, bands.joint_abs_rad, bands.rel, bands.smooth_rad)
     late = t >= bands.t_obs
     obs = jnp.max(jnp.sqrt(jnp.sum(d.theta_err**2, axis=-1)))
     kin = jnp.max(jnp.sqrt(jnp.sum(d.xtilde**2, axis=-1))) * 1e3
     zero = jnp.zeros_like(obs)
-    dtau = jnp.where(n > 0, jnp.sum(jnp.abs(d.tau - acc.tau_prev)), zero)
+    diff = d.tau - acc.tau_prev
+    dtau = jnp.where(n > 0, jnp.sum(jnp.abs(diff)), zero)
+    dtau_s = jnp.where(n > 0, jnp.sum(jnp.sqrt(diff**2 + bands.tv_eps**2) - bands.tv_eps), zero)
     return Acc(
         n=n + 1,
         task=task,
@@ -157,6 +180,7 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
         kin_max=jnp.maximum(acc.kin_max, jnp.where(late, kin, zero)),
         effort=acc.effort + jnp.sum(d.tau**2) * dt,
         tv=acc.tv + dtau,
+        tv_smooth=acc.tv_smooth + dtau_s,
         tau_prev=d.tau,
     )
 
@@ -203,4 +227,6 @@ def finalize(acc: Acc, dt, primary: str) -> Metrics:
         xtilde_max_mm=acc.kin_max,
         effort_N2m2s=acc.effort,
         tv_tau_Nm=acc.tv,
+        t_out_smooth_s=acc.joint.t_out if primary == "joint" else acc.task.t_out,
+        tv_smooth_Nm=acc.tv_smooth,
     )

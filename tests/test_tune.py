@@ -1,0 +1,73 @@
+"""Gradients through the closed loop, and the optax tuning loop (core of gradient tuning)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from smojax import scenario
+from smojax.tune import Trainable, apply, initial_u, make_loss, optimise, value_and_grad
+
+SMOOTH = {"iae_task_mm_s": 1.0, "t_out_smooth_s": 10.0, "tv_smooth_Nm": 1e-4}
+
+
+def _fd(loss, u, h=1e-5):
+    g = np.zeros_like(u)
+    for i in range(len(u)):
+        e = np.zeros_like(u)
+        e[i] = h
+        g[i] = (float(loss(u + e)) - float(loss(u - e))) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize(
+    "trainable",
+    [
+        Trainable("task.k4c"),  # a gain (log)
+        Trainable("task.k5", transform="softplus"),
+        Trainable("smo.mu"),  # the smooth-sign width
+        Trainable("task.lam"),  # lambda of Phi
+        Trainable("task.sigma4", transform="sigmoid", lo=0.0, hi=1.0),  # an exponent
+        Trainable("kobs.k4", index=(1,)),  # one robot's entry
+    ],
+    ids=lambda t: f"{t.leaf}{list(t.index) or ''}:{t.transform}",
+)
+def test_gradient_equals_central_finite_differences(trainable, modes=("forward",)):
+    # RK4 at a small step: the semi-implicit scheme's frozen power gains make the discrete map
+    # rough at chi ~ 0 (see docs/tuning.md), the explicit scheme keeps it smooth
+    p, cfg = scenario("s1", horizon=0.15, integrator="rk4", dt=2e-4)
+    p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
+    loss = jax.jit(make_loss(p, cfg, (trainable,), SMOOTH))
+    u = initial_u(p, (trainable,))
+    for mode in modes:
+        val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
+        assert np.all(np.isfinite(np.asarray(g)))
+        np.testing.assert_allclose(np.asarray(g), _fd(loss, u), rtol=1e-4, atol=1e-9 * abs(float(val)))
+
+
+def test_reverse_mode_gradient_equals_finite_differences():
+    test_gradient_equals_central_finite_differences(Trainable("task.sigma4", transform="sigmoid"), modes=("reverse",))
+
+
+def test_reparameterisation_round_trip_and_bounds():
+    p, _ = scenario("s1")
+    ts = (Trainable("task.k5"), Trainable("task.k6", transform="softplus"),
+          Trainable("task.sigma4", transform="sigmoid", lo=0.1, hi=0.9))
+    u = initial_u(p, ts)
+    q = apply(p, ts, jnp.asarray(u))
+    np.testing.assert_allclose(q.task.k5, p.task.k5, rtol=1e-12)
+    np.testing.assert_allclose(q.task.k6, p.task.k6, rtol=1e-12)
+    np.testing.assert_allclose(q.task.sigma4, p.task.sigma4, rtol=1e-12)
+    far = apply(p, ts, jnp.asarray([50.0, -50.0, 1e3]))
+    assert float(far.task.k5[0]) > 0 and float(far.task.k6[0]) > 0 and 0.1 < float(far.task.sigma4) <= 0.9
+    with pytest.raises(ValueError, match="transform"):
+        Trainable("task.k5", transform="exp")
+
+
+def test_optimise_reduces_the_objective():
+    p, cfg = scenario("s1", horizon=1.5)
+    ts = (Trainable("task.k4c"), Trainable("task.k5"))
+    res = optimise(p, cfg, ts, {"iae_task_mm_s": 1.0}, steps=8, restarts=2, learning_rate=0.2, seed=1)
+    assert res.history.shape == (9, 2)
+    assert np.all(np.isfinite(res.history))
+    assert res.history[-1, 0] < 0.9 * res.history[0, 0]
