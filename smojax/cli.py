@@ -95,6 +95,9 @@ def _finish(sw, out, man, no_plot: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display needed
     import jax
 
     jax.config.update("jax_enable_x64", True)

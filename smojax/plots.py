@@ -1,6 +1,8 @@
 """Figures (matplotlib only). Functions take plain numpy arrays / dicts; no physics runs here.
 
 Each ``fig_*`` function returns a ``matplotlib.figure.Figure``; :func:`save` writes it.
+Importing this module does not choose a backend (notebooks keep theirs); the CLI selects
+the non-interactive Agg backend before drawing.
 Trajectory dicts hold numpy arrays keyed like :class:`~smojax.simulate.Trajectory`:
 ``t`` (T,), ``q``, ``qd``, ``x``, ``xhat``, ``tau``, ``theta_r``, ``theta_err``, ``e``,
 ``eps``, ``xtilde``, ``f_ext`` (T, 2, 2).
@@ -9,11 +11,8 @@ Trajectory dicts hold numpy arrays keyed like :class:`~smojax.simulate.Trajector
 from __future__ import annotations
 
 import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 ROBOTS = ("local", "remote")
 COLORS = ("tab:blue", "tab:red")
