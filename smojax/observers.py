@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from smojax._math import apow_gain, solve2, spow, spow_and_gain, ssign, ssign_gain
+from smojax._math import solve2, spow, spow_and_gain, ssign, ssign_gain
 from smojax._types import Array
 
 _GAIN_FLOOR = 1e-30  # floor of |x| inside frozen gains of power/sign terms
@@ -104,18 +104,12 @@ def smo_output(g: SMOGains, C: Array, chi: Array, exact_sign: bool = False) -> A
 
     Works for one robot (scalar gains, ``chi`` (2,)) or the pair (gains (2,), ``chi`` (2, 2)).
     """
-    return (
-        -_col(g.K) * chi - _mv(C, chi) - _col(g.b1) * ssign(chi, g.mu, exact_sign) - _col(g.b2) * spow(chi, g.sigma1)
-    )
+    return smo_terms(g, C, chi, exact_sign)[0]
 
 
 def smo_stiff_gain(g: SMOGains, chi: Array, exact_sign: bool = False) -> Array:
     """Frozen gain ``G`` with ``K chi + b1 sgn(chi) + b2 [chi]^sigma1 == G * chi``, (2,)."""
-    return (
-        _col(g.K)
-        + _col(g.b1) * ssign_gain(chi, g.mu, exact_sign, _GAIN_FLOOR)
-        + _col(g.b2) * apow_gain(chi, g.sigma1, _GAIN_FLOOR)
-    )
+    return smo_terms(g, jnp.zeros(chi.shape + chi.shape[-1:], chi.dtype), chi, exact_sign)[1]
 
 
 def smo_delta_dot(g: SMOGains, H: Array, C: Array, chi: Array, delta: Array, tau_in: Array, exact_sign: bool = False):
@@ -126,14 +120,12 @@ def smo_delta_dot(g: SMOGains, H: Array, C: Array, chi: Array, delta: Array, tau
 
 def kobs_injection(g: KinObsGains, xtilde: Array, qd_norm, exact_sign: bool = False) -> Array:
     """Output injection ``-c4 |qd| sgn(Xt) - k4 [Xt]^sigma3`` (estimate of ``Delta J qd``) [m/s]."""
-    return -_col(g.c4 * qd_norm) * ssign(xtilde, g.mu, exact_sign) - _col(g.k4) * spow(xtilde, g.sigma3)
+    return kobs_terms(g, xtilde, qd_norm, exact_sign)[0]
 
 
 def kobs_stiff_gain(g: KinObsGains, xtilde: Array, qd_norm, exact_sign: bool = False) -> Array:
     """Frozen gain ``G`` with ``-injection == G * Xtilde``, shape (2,) [1/s]."""
-    return _col(g.c4 * qd_norm) * ssign_gain(xtilde, g.mu, exact_sign, _GAIN_FLOOR) + _col(g.k4) * apow_gain(
-        xtilde, g.sigma3, _GAIN_FLOOR
-    )
+    return kobs_terms(g, xtilde, qd_norm, exact_sign)[1]
 
 
 def smooth_norm(v: Array, eps: float = 1e-12) -> Array:

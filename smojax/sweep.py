@@ -22,13 +22,14 @@ import warnings
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from smojax import config as cfgmod
 from smojax._types import DTYPES
 from smojax.config import ConfigError, SweepSpec
 from smojax.metrics import Metrics
-from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
+from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
 from smojax.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
 from smojax.scenarios import SCENARIOS, scenario
 from smojax.simulate import simulate_batch
@@ -116,20 +117,9 @@ def _apply(arr: np.ndarray, index: tuple, value, batched: bool) -> np.ndarray:
     return arr
 
 
-def _fk(robot, q):
-    """Numpy forward kinematics with base offset (leaves and ``q`` broadcast over leading axes)."""
-    l1, l2, base = robot.l1, robot.l2, robot.base
-    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
-    return base + np.stack([l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12)], axis=-1)
-
-
-def _ik(l1, l2, base, x, elbow=1.0):
-    p = x - base
-    r2 = np.sum(p * p, axis=-1)
-    c2 = (r2 - l1**2 - l2**2) / (2 * l1 * l2)
-    q2 = elbow * np.arccos(np.clip(c2, -1.0, 1.0))
-    q1 = np.arctan2(p[..., 1], p[..., 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
-    return np.stack([q1, q2], axis=-1)
+def _end_effectors(robot, q) -> np.ndarray:
+    """Task positions of (batched) robots at (batched) joint angles, via the model."""
+    return np.asarray(jax.vmap(end_effector)(robot, jnp.asarray(q)))
 
 
 def load(path: str) -> Sweep:
@@ -188,7 +178,7 @@ def config_for(sw: Sweep, combo: int) -> SimConfig:
 def _virtual_x(sw: Sweep, rows: np.ndarray, values: dict) -> dict:
     """Task initial positions for ``rows``: base scenario's, then [params], then axes."""
     base = sw.base
-    x0 = _fk(base.robot, base.init.q0)  # (2, 2): robot axis first
+    x0 = _end_effectors(base.robot, base.init.q0)  # (2, 2): robot axis first
     xs = {"init.x_a": np.broadcast_to(x0[0], (len(rows), 2)).copy(), "init.x_b": np.broadcast_to(x0[1], (len(rows), 2)).copy()}
     for leaf, index, value in sw.spec.params:
         if leaf in VIRTUAL_LEAVES:
@@ -247,8 +237,9 @@ def build_batch(sw: Sweep, rows: np.ndarray) -> Params:
         r = batch.robot
         q0 = np.array(batch.init.q0, copy=True)
         for i, leaf in enumerate(("init.x_a", "init.x_b")):
-            elbow = np.where(sw.base.init.q0[i, 1] >= 0, 1.0, -1.0)
-            q0[:, i] = _ik(r.l1[:, i], r.l2[:, i], r.base[:, i], xs[leaf], elbow)
+            elbow = 1.0 if sw.base.init.q0[i, 1] >= 0 else -1.0
+            robot_i = jax.tree_util.tree_map(lambda v, i=i: jnp.asarray(v[:, i]), r)
+            q0[:, i] = np.asarray(jax.vmap(inverse_kinematics, in_axes=(0, 0, None))(robot_i, jnp.asarray(xs[leaf]), elbow))
         batch = batch._replace(init=batch.init._replace(q0=q0))
     return batch
 

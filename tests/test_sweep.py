@@ -114,9 +114,11 @@ def test_grid_zip_and_random_axes(tmp_path):
 def test_initial_position_axis_goes_through_inverse_kinematics(tmp_path):
     sw = sweep.load(_write(tmp_path, '[[axes]]\npath = "init.x_a[0]"\nname = "xa"\nvalues = [0.9, 1.1]\n'))
     b = sweep.build_batch(sw, np.arange(2))
-    from smojax.sweep import _fk
+    import jax
 
-    x = _fk(jax_free_robot(b.robot, 0), b.init.q0[:, 0])
+    from smojax.model import end_effector
+
+    x = np.asarray(jax.vmap(end_effector)(jax_free_robot(b.robot, 0), b.init.q0[:, 0]))
     np.testing.assert_allclose(x[:, 0], [0.9, 1.1], atol=1e-12)
     np.testing.assert_allclose(x[:, 1], -0.1732, atol=1e-12)
 
