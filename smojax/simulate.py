@@ -66,8 +66,7 @@ def _run(p: Params, cfg: SimConfig) -> SimResult:
                 rec = jax.tree_util.tree_map(lambda r, o: jnp.where(i == 0, o, r), rec, out)
                 return (c3, rec), None
 
-            rec0 = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(lambda: step(c, None)[1]))
-            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), rec0)
+            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda: step(c, None)[1]))
             (c, rec), _ = jax.lax.scan(inner, (c, rec0), jnp.arange(k))
             return c, rec
 

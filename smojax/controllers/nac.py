@@ -25,7 +25,14 @@ import jax.numpy as jnp
 from smojax._types import Array
 from smojax.controllers._common import matvec, transpose
 from smojax.controllers._taskref import task_reference
-from smojax.model import dynamic_parameters_ext, dynamic_regressor, jacobian, jacobian_dot, kinematic_regressor
+from smojax.model import (
+    dynamic_parameters_ext,
+    dynamic_regressor,
+    jacobian,
+    jacobian_dot,
+    kinematic_regressor,
+    mass_matrix,
+)
 from smojax.robots import with_link_lengths
 
 VARIANTS = ("default", "bias")
@@ -96,8 +103,6 @@ def lyapunov(g: NACGains, robot, q, qd, x, st: NACState, theta_true: Array) -> A
     Non-increasing along the closed loop when the kinematics are exact and not adapted
     (``gamma_k = 0``, ``rho = 0``) and there is no uncertainty (docs/baselines.md).
     """
-    from smojax.model import mass_matrix
-
     est = with_link_lengths(robot, st.theta_k[:, 0], st.theta_k[:, 1])
     jh = jax.vmap(jacobian)(est, q)
     ref = task_reference(x, qd, jh, jnp.zeros_like(jh), g.lam, g.rho)
