@@ -12,6 +12,7 @@ that array jobs or hosts split one sweep (join them with ``smojax merge``).
 from __future__ import annotations
 
 import dataclasses
+import glob
 import hashlib
 import json
 import math
@@ -311,6 +312,19 @@ def _atomic_npz(path: str, arrays: dict):
     os.replace(tmp, path)
 
 
+def _remove_stale_tmp(out: str, chunks) -> None:
+    """Delete half-written files a killed run left for chunks this run will write.
+
+    Only chunks of this shard are touched, so shards sharing ``out`` never race.
+    """
+    for c in chunks:
+        for tmp in glob.glob(glob.escape(chunk_path(out, c)) + ".*.tmp"):
+            try:
+                os.remove(tmp)
+            except FileNotFoundError:
+                pass
+
+
 def write_json_atomic(path: str, obj) -> None:
     tmp = f"{path}.{os.getpid()}.tmp"
     with open(tmp, "w") as f:
@@ -390,6 +404,7 @@ def run_sweep(
     i, n = shard
     mine = [c for c in range(man["n_chunks"]) if c % n == i]
     todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
+    _remove_stale_tmp(out, todo)
     t0, done_settings = time.perf_counter(), 0
     for k, c in enumerate(todo):
         combo, rows = chunk_rows(sw, c, size)

@@ -172,6 +172,19 @@ def test_resume_needs_the_same_sweep(tmp_path):
         sweep.run_sweep(other, str(tmp_path / "o"), resume=True, chunk_size=12, progress=False)
 
 
+def test_resume_removes_half_written_chunk_files(tmp_path):
+    sw = sweep.load(_write(tmp_path, SMALL))
+    out = str(tmp_path / "o")
+    sweep.run_sweep(sw, out, chunk_size=12, progress=False)
+    os.remove(sweep.chunk_path(out, 1))
+    stale = sweep.chunk_path(out, 1) + ".999999.tmp"
+    with open(stale, "wb") as f:
+        f.write(b"PK\x03\x04 truncated")  # what a SIGKILL mid-write leaves
+    man = sweep.run_sweep(sw, out, resume=True, chunk_size=12, progress=False)
+    assert not man["missing"] and not os.path.exists(stale)
+    assert not glob.glob(os.path.join(out, "chunks", "*.tmp"))
+
+
 def test_static_axes_compile_once_per_combination(tmp_path):
     text = SMALL.replace('[[axes]]\npath = "task.k4c"', '[[axes]]\npath = "config.variant"\nname = "variant"\nvalues = ["passive", "printed"]\n[[axes]]\npath = "task.k4c"', 1)
     sw = sweep.load(_write(tmp_path, text))
