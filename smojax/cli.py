@@ -44,6 +44,11 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--reduce", default=None, choices=["min", "median", "max", "mean"])
     pp.add_argument("--metric", action="append", default=None, help="metric to map (repeatable)")
 
+    tp = sub.add_parser("tune", help="tune gains and mu by gradient on a tuning file; write tuned.toml and a report")
+    tp.add_argument("file", help="tuning file (TOML with a [tune] section), e.g. sweeps/tune_joint.toml")
+    tp.add_argument("--out", required=True, help="output directory")
+    tp.add_argument("--quiet", action="store_true", help="no per-step progress")
+
     mp = sub.add_parser("merge", help="join the slices of a sharded sweep")
     mp.add_argument("dirs", nargs="+", help="shard output directories")
     mp.add_argument("--out", required=True, help="merged output directory")
@@ -120,6 +125,18 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "plot":
             for p in _plot(args.dir, args.x, args.y, args.reduce, args.metric):
                 print(f"wrote {p}")
+        elif args.command == "tune":
+            from smojax import tune_job
+
+            job = tune_job.load(args.file)  # validation happens here, before any compilation
+            s = tune_job.run(job, args.out, progress=not args.quiet)
+            val = {r["candidate"]: r for r in s["metrics"] if r["samples"] == "validation"}
+            for name, r in val.items():
+                print(f"{name:>14}: validation objective {r['objective']:.4g}, median settling {r['t_settle_median_s']:.4g} s, "
+                      f"settled {100 * r['settled_fraction']:.0f}%")
+            if s["winner"]:
+                print(f"gradient vs random search (same number of simulations): {s['winner'].replace('_', ' ')} wins")
+            print(f"wrote {os.path.join(args.out, 'tuned.toml')}, report.md, summary.json, loss.csv, metrics.csv")
         elif args.command == "merge":
             from smojax import sweep
             from smojax.results import merge

@@ -21,7 +21,7 @@ import tomllib
 from fractions import Fraction
 
 SECTIONS = ("sweep", "config", "params", "axes", "metrics", "region", "plot", "tune", "robustness")
-SWEEP_KEYS = ("name", "scenario", "chunk_size", "memory_budget_mb", "seed", "description")
+SWEEP_KEYS = ("name", "scenario", "chunk_size", "memory_budget_mb", "seed", "description", "include")
 CONFIG_KEYS = (
     "controller",
     "variant",
@@ -314,7 +314,46 @@ def load_sweep(path: str, leaf_shapes: dict, scenarios, metric_names, allowed_co
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{file}: not valid TOML: {e}") from None
+    data, included = _include(file, data)
+    text = text + "".join(f"\n# --- included {name}\n{body}" for name, body in included)
     return parse_sweep(file, data, text, leaf_shapes, scenarios, metric_names, allowed_config)
+
+
+def _include(file: str, data: dict) -> tuple[dict, list[tuple[str, str]]]:
+    """Merge the ``[params]`` of the files named by ``sweep.include`` (paths relative to ``file``).
+
+    An included file holds only a ``[params]`` table (e.g. the ``tuned.toml`` that
+    ``smojax tune`` writes); the including file's own ``[params]`` override it.
+    """
+    import os
+
+    sw = data.get("sweep", {})
+    inc = sw.get("include", []) if isinstance(sw, dict) else []
+    if isinstance(inc, str):
+        inc = [inc]
+    if not isinstance(inc, list) or not all(isinstance(x, str) for x in inc):
+        raise _err(file, "sweep.include", inc, "a file name or a list of file names (relative to this file)")
+    merged, texts = {}, []
+    for name in inc:
+        path = os.path.join(os.path.dirname(os.path.abspath(file)), name)
+        try:
+            with open(path, "rb") as f:
+                body = f.read().decode("utf-8", errors="replace")
+            sub = tomllib.loads(body)
+        except OSError as e:
+            raise _err(file, "sweep.include", name, f"cannot read {path} ({e.strerror})") from None
+        except tomllib.TOMLDecodeError as e:
+            raise _err(file, "sweep.include", name, f"not valid TOML: {e}") from None
+        extra = [k for k in sub if k != "params"]
+        if extra:
+            raise _err(file, "sweep.include", name, f"an included file holds only [params]; found [{extra[0]}]")
+        merged.update(sub.get("params", {}))
+        texts.append((name, body))
+    if inc:
+        own = data.get("params", {})
+        if isinstance(own, dict):
+            data = dict(data, params={**merged, **own})
+    return data, texts
 
 
 def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_names, allowed_config) -> SweepSpec:

@@ -84,6 +84,7 @@ class Acc(NamedTuple):
     effort: Array
     tv: Array
     tv_smooth: Array
+    tau_peak: Array
     tau_prev: Array
 
 
@@ -122,6 +123,7 @@ class Metrics(NamedTuple):
     tv_tau_Nm: Array
     t_out_smooth_s: Array
     tv_smooth_Nm: Array
+    tau_peak_Nm: Array
 
 
 def _err_init(dtype) -> ErrAcc:
@@ -131,7 +133,7 @@ def _err_init(dtype) -> ErrAcc:
 
 def init(dtype) -> Acc:
     z = jnp.zeros((), dtype)
-    return Acc(jnp.zeros((), jnp.int32), _err_init(dtype), _err_init(dtype), z, z, z, z, z, z, z, z, jnp.zeros((2, 2), dtype))
+    return Acc(jnp.zeros((), jnp.int32), _err_init(dtype), _err_init(dtype), z, z, z, z, z, z, z, z, z, jnp.zeros((2, 2), dtype))
 
 
 def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel, temp) -> ErrAcc:
@@ -181,6 +183,7 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
         effort=acc.effort + jnp.sum(d.tau**2) * dt,
         tv=acc.tv + dtau,
         tv_smooth=acc.tv_smooth + dtau_s,
+        tau_peak=jnp.maximum(acc.tau_peak, jnp.max(jnp.abs(d.tau))),
         tau_prev=d.tau,
     )
 
@@ -229,4 +232,5 @@ def finalize(acc: Acc, dt, primary: str) -> Metrics:
         tv_tau_Nm=acc.tv,
         t_out_smooth_s=acc.joint.t_out if primary == "joint" else acc.task.t_out,
         tv_smooth_Nm=acc.tv_smooth,
+        tau_peak_Nm=acc.tau_peak,
     )

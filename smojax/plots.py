@@ -194,6 +194,7 @@ LABELS = {
     "obs_err_max_Nm": "max observer error after t_obs [N m]",
     "tv_tau_Nm": "chattering: total variation of tau [N m]",
     "effort_N2m2s": "control effort [N^2 m^2 s]",
+    "tau_peak_Nm": "peak |tau| [N m]",
     "iae_task_mm_s": "IAE of |eps| [mm s]",
 }
 _REDUCE = {"min": np.nanmin, "max": np.nanmax, "median": np.nanmedian, "mean": np.nanmean}
@@ -308,5 +309,54 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
         ax.set_xticks(xv, xlab)
     n_bad = int((~ok).sum())
     ax.set_title(title or f"{metric_label(metric)}\n{ok.sum()} ok, {n_bad} not ok of {ok.size} settings")
+    fig.tight_layout()
+    return fig
+
+
+# ----------------------------------------------------------------------------- tuning
+
+
+def fig_loss_history(history: np.ndarray, best: int = 0) -> plt.Figure:
+    """Objective per optimiser step, one line per restart (``history`` (steps + 1, R))."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    steps = np.arange(history.shape[0])
+    for r in range(history.shape[1]):
+        ax.plot(steps, history[:, r], lw=2.0 if r == best else 1.0, alpha=1.0 if r == best else 0.6,
+                label=f"restart {r}" + (" (best)" if r == best else ""))
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("objective (training samples)")
+    if np.all(history[np.isfinite(history)] > 0) and np.nanmax(history) / max(np.nanmin(history), 1e-300) > 20:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_before_after(before: dict, after: dict, space: str = "joint") -> plt.Figure:
+    """Error norm and torques of one held-out sample before and after tuning.
+
+    ``before``/``after``: dicts with ``t`` (T,), ``e`` and ``eps`` (T, 2, 2), ``tau`` (T, 2, 2).
+    """
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for tr, name, style in ((before, "start", "--"), (after, "tuned", "-")):
+        if space == "joint":
+            err, unit = np.linalg.norm(tr["e"][:, 0], axis=-1), "|e_a| [rad]"
+        else:
+            err, unit = 1e3 * np.linalg.norm(tr["eps"][:, 0], axis=-1), "|eps_a| [mm]"
+        ax[0].semilogy(tr["t"], np.maximum(err, 1e-12), style, label=name)
+        for i, c in enumerate(COLORS):
+            ax[1].plot(tr["t"], tr["tau"][:, i, 0], style, color=c, lw=1,
+                       label=f"{name}: {ROBOTS[i]} joint 1")
+    ax[0].set_xlabel("t [s]")
+    ax[0].set_ylabel(unit)
+    ax[0].set_title("tracking error, first held-out sample")
+    ax[0].grid(alpha=0.3, which="both")
+    ax[0].legend()
+    ax[1].set_xlabel("t [s]")
+    ax[1].set_ylabel("tau, joint 1 [N m]")
+    ax[1].set_title("control torque")
+    ax[1].grid(alpha=0.3)
+    ax[1].legend(fontsize=7)
     fig.tight_layout()
     return fig

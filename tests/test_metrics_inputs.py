@@ -49,6 +49,7 @@ def test_chattering_is_total_variation_of_tau():
     m = _run_metrics([1.0] * 4, 0.1, _bands(), tau=taus)
     np.testing.assert_allclose(float(m.tv_tau_Nm), 4 * (1.0 + 2.0 + 0.0))
     np.testing.assert_allclose(float(m.effort_N2m2s), 0.1 * 4 * (0 + 1 + 1 + 1))
+    np.testing.assert_allclose(float(m.tau_peak_Nm), 1.0)
 
 
 def test_human_force_windows_and_theta_terms():
