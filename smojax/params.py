@@ -15,6 +15,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from smojax._types import DTYPES, Array
+from smojax.channel import Impairments, no_impairments
 from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
 from smojax.metrics import Bands, default_bands
 from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
@@ -60,6 +61,7 @@ class Params(NamedTuple):
       joint: joint-space controller gains. task: task-space controller gains.
       init: initial state. bands: metric bands and divergence limit.
       nac, afc, pd: gains of the baseline controllers (docs/baselines.md).
+      imp: channel, sensor and actuator impairments (:mod:`smojax.channel`).
     """
 
     robot: Robot
@@ -76,6 +78,7 @@ class Params(NamedTuple):
     nac: nac.NACGains
     afc: afc.AFCGains
     pd: pd.PDGains
+    imp: Impairments
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +97,11 @@ class SimConfig:
       sign: ``"smooth"`` (``x/(|x|+mu)``) or ``"exact"`` signum in the observers.
       force_feedback: feed the sensed external torque ``J^T f`` to the dynamics observer.
       dtype: ``"float64"`` (needs x64 enabled) or ``"float32"``.
+      channel: run the delayed, lossy link of :mod:`smojax.channel` (a ring buffer in
+        the carry); ``False`` is the paper's ideal link.
+      max_delay: the largest delay the buffer holds [s] (``delay + jitter_amp`` of every
+        setting must not exceed it).
+      sensors: add sensor noise and quantisation to what the controllers read.
     """
 
     controller: str = "smobc_task"
@@ -107,6 +115,9 @@ class SimConfig:
     sign: str = "smooth"
     force_feedback: bool = True
     dtype: str = "float64"
+    channel: bool = False
+    max_delay: float = 0.0
+    sensors: bool = False
 
     def __post_init__(self):
         def bad(field, value, allowed):
@@ -142,6 +153,18 @@ class SimConfig:
             bad("force_feedback", self.force_feedback, "true or false")
         if self.dtype not in DTYPES:
             bad("dtype", self.dtype, ", ".join(DTYPES))
+        for f in ("channel", "sensors"):
+            if not isinstance(getattr(self, f), bool):
+                bad(f, getattr(self, f), "true or false")
+        if not (isinstance(self.max_delay, (int, float)) and 0 <= self.max_delay < math.inf):
+            bad("max_delay", self.max_delay, "a finite number >= 0 [s]")
+        if self.max_delay > 0 and not self.channel:
+            bad("max_delay", self.max_delay, "0 unless channel = true")
+
+    @property
+    def n_slots(self) -> int:
+        """Ring-buffer length of the link (1 when ``max_delay = 0``)."""
+        return int(round(self.max_delay / self.dt)) + 1
 
     @property
     def n_steps(self) -> int:
@@ -178,4 +201,5 @@ def default_params() -> Params:
         nac=nac.default_gains(),
         afc=afc.default_gains(),
         pd=pd.default_gains(),
+        imp=no_impairments(),
     )

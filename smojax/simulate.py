@@ -73,7 +73,7 @@ def _run(p: Params, cfg: SimConfig) -> SimResult:
         carry, (xs, ds) = jax.lax.scan(block, carry, None, length=cfg.n_steps // k)
         t = jnp.arange(cfg.n_steps // k, dtype=dtype) * (k * cfg.dt)
         traj = Trajectory(t, xs, ds)
-    n, x, acc, status, t_fail = carry
+    n, x, acc, status, t_fail, _ = carry
     return SimResult(finalize(acc, cfg.dt, cfg.space), status, t_fail, x, traj)
 
 

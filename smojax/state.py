@@ -86,7 +86,8 @@ class Diagnostics(NamedTuple):
       theta_err: ``Theta_r - Theta`` [N m]. e: joint error ``q_j - q_i`` [rad].
       eps: task error ``X_j - X_i`` [m]. x: true task positions [m].
       xtilde: kinematic-observer error [m]. f_ext: external task forces [N].
-      All (2, 2).
+      All (2, 2). link: the :class:`~smojax.channel.Link` record (packets sent and
+      used this step) when ``SimConfig.channel`` is on, else ``None``.
     """
 
     tau: Array
@@ -97,3 +98,4 @@ class Diagnostics(NamedTuple):
     x: Array
     xtilde: Array
     f_ext: Array
+    link: object = None

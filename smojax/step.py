@@ -18,6 +18,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from smojax import channel as chan
 from smojax._math import inv2
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
@@ -97,8 +98,37 @@ def init_state(p: Params, cfg: SimConfig) -> State:
     return x0._replace(ctrl=z0)
 
 
-def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, Diagnostics]:
-    """Explicit parts of ``dx/dt``, the stiff observer terms, and diagnostics at (t, x)."""
+def _controller_measurements(m: Measurements, p: Params, cfg: SimConfig, li) -> Measurements:
+    """What the controllers read: the true record, or the noisy, quantised one."""
+    if not cfg.sensors:
+        return m
+    q_m, qd_m = chan.sense(p.imp, m.q, m.qd, li)
+    x_m = _pair(end_effector)(p.robot, q_m)
+    return m._replace(q=q_m, qd=qd_m, x=x_m, xhat_dot=matvec(m.jbar, qd_m) + m.kin_inj)
+
+
+def _view(m: Measurements, other: int, pkt) -> Measurements:
+    """``m`` with robot ``other``'s transmitted entries replaced by the packet used."""
+    return m._replace(q=m.q.at[other].set(pkt.q[other]), qd=m.qd.at[other].set(pkt.qd[other]),
+                      x=m.x.at[other].set(pkt.x[other]), xhat_dot=m.xhat_dot.at[other].set(pkt.xhat_dot[other]))
+
+
+def _linked_controller(p: Params, m: Measurements, z, cfg: SimConfig, li):
+    """Each robot's controller on its own signals and the other robot's received packet."""
+    sent = chan.Packet(m.q, m.qd, m.x, m.xhat_dot)
+    used = chan.received(li, sent)
+    tau_a, dz_a = _controller(p, _view(m, 1, used), z, cfg)  # the local side receives robot 1's packet
+    tau_b, dz_b = _controller(p, _view(m, 0, used), z, cfg)
+    pick = lambda a, b: jnp.stack([a[0], b[1]])  # noqa: E731
+    return pick(tau_a, tau_b), jax.tree_util.tree_map(pick, dz_a, dz_b), chan.Link(sent, used)
+
+
+def vector_field(t, x: State, p: Params, cfg: SimConfig, li=None) -> tuple[State, Stiff, Diagnostics]:
+    """Explicit parts of ``dx/dt``, the stiff observer terms, and diagnostics at (t, x).
+
+    ``li``: the step's :class:`~smojax.channel.LinkInput` (buffered packets, losses,
+    noise draws) when ``cfg.channel`` or ``cfg.sensors`` is on.
+    """
     exact = cfg.sign == "exact"
     m, J, Xd, Gx = _measure(t, x, p, cfg)
     rob, unc = p.robot, p.unc
@@ -111,21 +141,28 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, 
     tau_ext = matvec(transpose(J), m.f_sensed)
     rest = tau_ext - (1.0 + unc.rel_C)[:, None] * matvec(Ct, x.qd) - g - fric - theta_extra(p.theta, t) + dist
 
-    tau_ctrl, dz = _controller(p, m, x.ctrl, cfg)
+    mc = _controller_measurements(m, p, cfg, li)
+    if cfg.channel:
+        tau_ctrl, dz, link = _linked_controller(p, mc, x.ctrl, cfg, li)
+    else:
+        (tau_ctrl, dz), link = _controller(p, mc, x.ctrl, cfg), None
     alpha = 1.0 if cfg.uses_observer else 0.0  # SMOBC adds Theta_r; baselines only monitor it
     chi = x.qd - x.delta
     theta_r, G = smo_terms(p.smo, C, chi, exact)
     theta_ns = -matvec(C, chi)  # non-stiff part of Theta_r
     Ht_inv = inv2(Ht)
     H_inv = inv2(H)
-    a_q = matvec(Ht_inv, tau_ctrl + alpha * theta_ns + rest)
+    tau_cmd = tau_ctrl + alpha * theta_r
+    tau = chan.saturate(p.imp, tau_cmd)
+    # the clipped excess enters the plant explicitly (exactly 0 without saturation); the
+    # observer is fed the commanded torque, so Theta absorbs the saturation
+    a_q = matvec(Ht_inv, tau_ctrl + alpha * theta_ns + rest + (tau - tau_cmd))
     feed = tau_ext if cfg.force_feedback else jnp.zeros_like(tau_ext)
     a_delta = matvec(H_inv, tau_ctrl + alpha * theta_ns + feed - matvec(C, x.delta))
     P, R = alpha * Ht_inv, (1.0 - alpha) * H_inv
 
-    tau = tau_ctrl + alpha * theta_r
     qdd = a_q - matvec(P, G * chi)
-    theta_true = tau + feed - matvec(H, qdd) - matvec(C, x.qd)
+    theta_true = tau_cmd + feed - matvec(H, qdd) - matvec(C, x.qd)
     diag = Diagnostics(
         tau=tau,
         theta_r=theta_r,
@@ -135,6 +172,7 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig) -> tuple[State, Stiff, 
         x=m.x,
         xtilde=m.xtilde,
         f_ext=m.f_sensed,
+        link=link,
     )
     dx = State(q=x.qd, qd=a_q, delta=a_delta, xhat=matvec(m.jbar, x.qd), ctrl=dz)
     return dx, Stiff(P=P, R=R, G=G, Gx=Gx, xtilde=m.xtilde, xdot=Xd), diag
@@ -148,7 +186,7 @@ def _finite(tree) -> jax.Array:
 def make_step(p: Params, cfg: SimConfig):
     """The scan body ``step(carry, _) -> (carry, diag)`` of one setting.
 
-    ``carry = (n, state, acc, status, t_fail)``. Once a setting fails (non-finite
+    ``carry = (n, state, acc, status, t_fail, channel)``. Once a setting fails (non-finite
     state or ``|qd| > bands.qd_max``) its state is frozen at the last good value,
     its status records why, and its metrics stop accumulating; the other
     settings of a batch are untouched.
@@ -156,13 +194,13 @@ def make_step(p: Params, cfg: SimConfig):
     integ = INTEGRATORS[cfg.integrator]
     dt = cfg.dt
 
-    def vf(t, x):
-        return vector_field(t, x, p, cfg)
+    linked = cfg.channel or cfg.sensors
 
     def step(carry, _):
-        n, x, acc, status, t_fail = carry
+        n, x, acc, status, t_fail, ch = carry
         t = n.astype(x.q.dtype) * dt
-        x_new, diag = integ(vf, t, x, dt)
+        li = chan.link_input(ch, p.imp, n, t, dt, cfg.n_slots, cfg.sensors, x.q.dtype) if linked else None
+        x_new, diag = integ(lambda tt, xx: vector_field(tt, xx, p, cfg, li), t, x, dt)
         ok_before = status == STATUS_OK
         finite = _finite(x_new) & _finite(diag)
         bounded = jnp.all(jnp.abs(x_new.qd) <= p.bands.qd_max)
@@ -174,12 +212,20 @@ def make_step(p: Params, cfg: SimConfig):
         x_out = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x_new, x)
         acc_new = metrics_update(acc, diag, t, dt, p.bands)
         acc_out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_before & finite, a, b), acc_new, acc)
-        return (n + 1, x_out, acc_out, status, t_fail), (x, diag)
+        if cfg.channel:
+            ch_new = chan.push(ch, n, diag.link, cfg.n_slots)
+            ch = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), ch_new, ch)
+        return (n + 1, x_out, acc_out, status, t_fail, ch), (x, diag)
 
     return step
 
 
 def initial_carry(p: Params, cfg: SimConfig, acc: Acc):
+    """``(n, state, acc, status, t_fail, channel)``; ``channel`` is ``None`` on the ideal link."""
     x0 = init_state(p, cfg)
     dtype = x0.q.dtype
-    return (jnp.zeros((), jnp.int32), x0, acc, jnp.asarray(STATUS_OK, jnp.int32), jnp.asarray(jnp.inf, dtype))
+    ch = None
+    if cfg.channel:
+        m, _, _, _ = _measure(jnp.zeros((), dtype), x0, p, cfg)
+        ch = chan.init_channel(chan.Packet(m.q, m.qd, m.x, m.xhat_dot), cfg.n_slots)
+    return (jnp.zeros((), jnp.int32), x0, acc, jnp.asarray(STATUS_OK, jnp.int32), jnp.asarray(jnp.inf, dtype), ch)
