@@ -49,6 +49,15 @@ def _parser() -> argparse.ArgumentParser:
     tp.add_argument("--out", required=True, help="output directory")
     tp.add_argument("--quiet", action="store_true", help="no per-step progress")
 
+    rb = sub.add_parser("robustness", help="Monte Carlo robustness study; write report.html, report.md, summary.json")
+    rb.add_argument("file", help="robustness file (TOML with [robustness]), e.g. sweeps/robustness_paper.toml")
+    rb.add_argument("--out", required=True, help="output directory")
+    rb.add_argument("--resume", action="store_true", help="skip chunks already written")
+    rb.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
+    rb.add_argument("--chunk-size", type=int, default=None, help="settings per compiled call")
+    rb.add_argument("--rerun", type=int, default=None, metavar="SAMPLE", help="re-simulate one sample with trajectories")
+    rb.add_argument("--quiet", action="store_true", help="no progress bar")
+
     mp = sub.add_parser("merge", help="join the slices of a sharded sweep")
     mp.add_argument("dirs", nargs="+", help="shard output directories")
     mp.add_argument("--out", required=True, help="merged output directory")
@@ -137,6 +146,31 @@ def main(argv: list[str] | None = None) -> int:
             if s["winner"]:
                 print(f"gradient vs random search (same number of simulations): {s['winner'].replace('_', ' ')} wins")
             print(f"wrote {os.path.join(args.out, 'tuned.toml')}, report.md, summary.json, loss.csv, metrics.csv")
+        elif args.command == "robustness":
+            from smojax import robustness
+            from smojax import sweep as sweepmod
+            from smojax.results import assemble
+
+            study = robustness.load(args.file)  # validation happens here, before any compilation
+            if args.rerun is not None:
+                os.makedirs(args.out, exist_ok=True)
+                print(f"wrote {robustness.rerun(study, args.rerun, args.out)}")
+                return 0
+            if args.chunk_size is not None and args.chunk_size < 1:
+                raise ConfigError(f"--chunk-size: got {args.chunk_size}; must be >= 1")
+            man = sweepmod.run_sweep(study.sweep, args.out, resume=args.resume, shard=args.shard,
+                                     chunk_size=args.chunk_size, progress=not args.quiet)
+            if man["missing"]:
+                print(f"{len(man['missing'])} of {man['n_chunks']} chunks not in {args.out} yet (other shards); "
+                      f"join them with: smojax merge DIR... --out DIR, then rerun with --resume", file=sys.stderr)
+                return 0
+            ds = assemble(study.sweep, args.out, man)
+            s = robustness.write_report(study, ds, args.out)
+            for c, v in s["controllers"].items():
+                lo, hi = v["success_ci95"]
+                print(f"{c:>12}: success {100 * v['success_rate']:.2f}% (95% CI {100 * lo:.2f}-{100 * hi:.2f}%), "
+                      f"median settling {v['t_settle_median_s']:.3g} s")
+            print(f"wrote {os.path.join(args.out, 'report.html')}, report.md, summary.json")
         elif args.command == "merge":
             from smojax import sweep
             from smojax.results import merge

@@ -34,6 +34,9 @@ CONFIG_KEYS = (
     "sign",
     "force_feedback",
     "dtype",
+    "channel",
+    "max_delay",
+    "sensors",
 )
 AXIS_KEYS = ("path", "name", "group", "values", "linspace", "logspace", "random")
 AXIS_KINDS = ("values", "linspace", "logspace", "random")
@@ -57,8 +60,9 @@ _POSITIVE = re.compile(
 )
 _NONNEG = re.compile(
     r"^(kobs\.c4|joint\.k2|task\.(k6|rho)|unc\.(viscous|coulomb|dist_amp|dist_freq)|bands\.(rel|t_obs)"
-    r"|wall\.(stiffness|damping))$"
+    r"|wall\.(stiffness|damping)|imp\.(delay|jitter_amp|jitter_freq|noise_q|noise_qd|quant_q|quant_qd|seed))$"
 )
+_PROBABILITY = re.compile(r"^imp\.loss$")
 _EXPONENT = re.compile(r"^(smo\.sigma1|kobs\.sigma3|joint\.sigma2|task\.sigma4)$")
 _RELATIVE = re.compile(r"^unc\.rel_(H|C|l1|l2)$")
 
@@ -139,6 +143,10 @@ def check_leaf_value(file, key, leaf: str, v):
         raise _err(file, key, v, f"{leaf} must be > 0")
     if _NONNEG.match(leaf) and x < 0:
         raise _err(file, key, v, f"{leaf} must be >= 0")
+    if _PROBABILITY.match(leaf) and not 0 <= x <= 1:
+        raise _err(file, key, v, f"{leaf} is a probability in [0, 1]")
+    if leaf == "imp.tau_max" and x <= 0:
+        raise _err(file, key, v, "imp.tau_max must be > 0 (omit it for no saturation)")
     if _RELATIVE.match(leaf) and x <= -1:
         raise _err(file, key, v, f"{leaf} is relative and must be > -1")
     return x
@@ -285,7 +293,7 @@ def _static_values(file, key, ax, ck, allowed_config):
             raise _err(file, f"{key}.values", v, f"allowed: {', '.join(map(str, allowed_config[ck]))}")
         if ck in ("dt", "horizon"):
             _number(file, f"{key}.values", v, positive=True)
-        if ck == "force_feedback" and not isinstance(v, bool):
+        if ck in ("force_feedback", "channel", "sensors") and not isinstance(v, bool):
             raise _err(file, f"{key}.values", v, "true or false")
     return tuple(vals)
 
@@ -385,8 +393,12 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
             _number(file, key, v, positive=True)
         if k == "save_every" and v is not None:
             _number(file, key, v, positive=True, integer=True)
-        if k == "force_feedback" and not isinstance(v, bool):
+        if k in ("force_feedback", "channel", "sensors") and not isinstance(v, bool):
             raise _err(file, key, v, "true or false")
+        if k == "max_delay":
+            _number(file, key, v)
+            if v < 0:
+                raise _err(file, key, v, "must be >= 0 [s]")
     if "dt" in cfg and "horizon" in cfg:
         n = cfg["horizon"] / cfg["dt"]
         if abs(n - round(n)) > 1e-6 * max(1.0, n):

@@ -360,3 +360,88 @@ def fig_before_after(before: dict, after: dict, space: str = "joint") -> plt.Fig
     ax[1].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+# ----------------------------------------------------------------------------- robustness
+
+
+def _ecdf(ax, v, label):
+    v = np.sort(np.asarray(v, float))
+    fin = np.isfinite(v)
+    y = np.arange(1, len(v) + 1) / max(len(v), 1)
+    ax.step(v[fin], y[fin], where="post", label=f"{label} ({100 * fin.mean():.0f}% finite)")
+
+
+def fig_robustness_distributions(data: dict, region, err_label: str) -> plt.Figure:
+    """ECDFs and histograms of settling time and error per controller.
+
+    ``data``: ``{controller: (t_settle_s (N,), err (N,))}`` with ``inf`` for unsettled/failed.
+    ``region``: success thresholds (``t_max_s``, ``err_max``), drawn as lines.
+    """
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
+    for c, (ts, err) in data.items():
+        _ecdf(ax[0, 0], ts, c)
+        _ecdf(ax[0, 1], err, c)
+        for k, v in ((0, ts), (1, err)):
+            v = np.asarray(v, float)
+            v = v[np.isfinite(v) & (v > 0)]
+            if v.size:
+                bins = np.geomspace(v.min(), v.max() * 1.0001, 40) if v.max() / v.min() > 20 else 40
+                ax[1, k].hist(v, bins=bins, histtype="step", lw=1.5, label=c)
+                if not np.isscalar(bins):
+                    ax[1, k].set_xscale("log")
+    for k, (thr, lab) in enumerate(((region.t_max_s, "settling time [s]"), (region.err_max, err_label))):
+        for r in (0, 1):
+            ax[r, k].axvline(thr, color="k", ls="--", lw=1, label="success threshold" if r == 0 else None)
+            ax[r, k].set_xlabel(lab)
+            ax[r, k].grid(alpha=0.3)
+        ax[0, k].set_ylabel("fraction of samples (ECDF)")
+        ax[1, k].set_ylabel("samples")
+        ax[0, k].legend(fontsize=8)
+    if any(np.isfinite(np.asarray(e, float)).any() and np.nanmax(np.where(np.isfinite(e), e, np.nan)) /
+           max(np.nanmin(np.where(np.isfinite(e) & (np.asarray(e) > 0), e, np.nan)), 1e-300) > 20 for _, e in data.values()):
+        ax[0, 1].set_xscale("log")
+    if ax[1, 0].get_legend_handles_labels()[0]:
+        ax[1, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_failure_by_factor(sens: dict, factors: list[str]) -> plt.Figure:
+    """Failure rate in quantile bins of each factor (one panel per factor, one line per controller).
+
+    ``sens``: ``{controller: [ {factor, failure_rate_by_bin, bin_edges}, ...]}``.
+    """
+    n = max(1, len(factors))
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4), squeeze=False)
+    for ax, f in zip(axes[0], factors):
+        for c, rows in sens.items():
+            row = next(r for r in rows if r["factor"] == f)
+            e = np.asarray(row["bin_edges"])
+            mid = 0.5 * (e[:-1] + e[1:])
+            ax.plot(mid, row["failure_rate_by_bin"], "o-", label=c)
+        ax.set_xlabel(f)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("failure rate [-]")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_rerun(trajs: dict, space: str, sample: int) -> plt.Figure:
+    """Error norm of one re-run sample for each controller."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c, tr in trajs.items():
+        if space == "joint":
+            err, unit = np.linalg.norm(tr["e"][:, 0], axis=-1), "|e_a| [rad]"
+        else:
+            err, unit = 1e3 * np.linalg.norm(tr["eps"][:, 0], axis=-1), "|eps_a| [mm]"
+        ax.semilogy(tr["t"], np.maximum(err, 1e-12), label=f"{c} (status {tr['status']})")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(unit)
+    ax.set_title(f"sample {sample}")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    return fig

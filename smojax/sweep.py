@@ -134,9 +134,44 @@ def load(path: str) -> Sweep:
     return resolve(spec)
 
 
+_LINK_LEAVES = ("imp.delay", "imp.jitter_amp", "imp.loss")
+_SENSOR_LEAVES = ("imp.noise_q", "imp.noise_qd", "imp.quant_q", "imp.quant_qd")
+
+
+def _impairment_config(spec: SweepSpec) -> dict:
+    """Switch the link / sensor models on when the file sets or samples their leaves.
+
+    ``max_delay`` defaults to the largest ``delay + jitter_amp`` any setting can have;
+    a smaller explicit ``config.max_delay`` is an error.
+    """
+    over = dict(spec.config)
+    used = {leaf for leaf, _, _ in spec.params} | {a.leaf for a in spec.axes}
+    if used & set(_LINK_LEAVES):
+        over.setdefault("channel", True)
+    if used & set(_SENSOR_LEAVES):
+        over.setdefault("sensors", True)
+
+    def top(leaf):
+        vals = [0.0]
+        vals += [float(np.max(v)) for lf, _, v in spec.params if lf == leaf]
+        vals += [max(a.values) for a in spec.axes if a.leaf == leaf]
+        return max(vals)
+
+    need = top("imp.delay") + top("imp.jitter_amp")
+    if over.get("channel") and need > 0:
+        if "max_delay" in spec.config and spec.config["max_delay"] + 1e-12 < need:
+            raise ConfigError(f"{spec.file}: config.max_delay: got {spec.config['max_delay']!r}; must be >= the largest "
+                              f"delay + jitter_amp of the sweep ({need:g} s)")
+        over.setdefault("max_delay", need)
+    if not over.get("channel") and "max_delay" in over and over["max_delay"] > 0:
+        raise ConfigError(f"{spec.file}: config.max_delay: got {over['max_delay']!r}; needs config.channel = true")
+    return over
+
+
 def resolve(spec: SweepSpec) -> Sweep:
     """Build the base setting and static config of a validated spec; check reachability."""
     file = spec.file
+    spec = dataclasses.replace(spec, config=_impairment_config(spec))
     try:
         p, cfg = scenario(spec.scenario, **spec.config)
     except ValueError as e:
