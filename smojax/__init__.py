@@ -5,6 +5,7 @@ the CLI and the tests do, and library calls asking for float64 without it fail
 with a clear message).
 """
 
+from smojax.channel import Impairments, no_impairments
 from smojax._types import STATUS_DIVERGED, STATUS_NAMES, STATUS_NONFINITE, STATUS_OK
 from smojax.metrics import Bands, Metrics
 from smojax.params import InitialState, Params, SimConfig, default_params
@@ -36,4 +37,6 @@ __all__ = [
     "broadcast_params",
     "simulate",
     "simulate_batch",
+    "Impairments",
+    "no_impairments",
 ]
