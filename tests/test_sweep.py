@@ -90,7 +90,12 @@ def test_dt_beyond_the_stability_limit_warns_with_the_limit(tmp_path):
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[os.path.basename(p) for p in SHIPPED])
 def test_shipped_sweep_files_load(path):
-    sw = sweep.load(path)
+    if "[robustness]" in open(path).read():  # robustness files set every axis' n in [robustness]
+        from smojax import robustness
+
+        sw = robustness.load(path).sweep
+    else:
+        sw = sweep.load(path)
     assert sw.size >= 2
     assert open(path).read().startswith("#")  # documented in a comment header
 
