@@ -5,8 +5,8 @@ the CLI and the tests do, and library calls asking for float64 without it fail
 with a clear message).
 """
 
-from smojax.channel import Impairments, no_impairments
 from smojax._types import STATUS_DIVERGED, STATUS_NAMES, STATUS_NONFINITE, STATUS_OK
+from smojax.channel import Impairments, no_impairments
 from smojax.metrics import Bands, Metrics
 from smojax.params import InitialState, Params, SimConfig, default_params
 from smojax.robots import Robot, dynamic_params, paper_robots, stack_pair

@@ -111,11 +111,6 @@ class LinkInput(NamedTuple):
     w_qd: Array
 
 
-def slots(max_delay: float, dt: float) -> int:
-    """Ring-buffer length ``round(max_delay / dt) + 1``."""
-    return int(round(max_delay / dt)) + 1
-
-
 def init_channel(pkt0: Packet, n_slots: int) -> ChannelState:
     """A buffer filled with the initial packet (what a receiver holds before the first arrival)."""
     buf = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (n_slots,) + v.shape), pkt0)

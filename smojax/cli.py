@@ -22,6 +22,25 @@ def _shard(text: str) -> tuple[int, int]:
     return i, n
 
 
+def _chunk_size(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}; expected an integer >= 1") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"got {v}; must be >= 1")
+    return v
+
+
+def _engine_args(p: argparse.ArgumentParser) -> None:
+    """The options of every command that runs the sweep engine."""
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--resume", action="store_true", help="skip chunks already written")
+    p.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
+    p.add_argument("--chunk-size", type=_chunk_size, default=None, help="settings per compiled call (default: from the file)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="smojax", description="Batch simulator for SMOBC bilateral teleoperation.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -30,12 +49,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("sweep", help="run a sweep file; write labelled results and region maps")
     sp.add_argument("file", help="sweep file (TOML), e.g. sweeps/quickstart.toml")
-    sp.add_argument("--out", required=True, help="output directory")
-    sp.add_argument("--resume", action="store_true", help="skip chunks already written")
-    sp.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
-    sp.add_argument("--chunk-size", type=int, default=None, help="settings per compiled call (default: from the file)")
+    _engine_args(sp)
     sp.add_argument("--no-plot", action="store_true", help="do not draw region maps at the end")
-    sp.add_argument("--quiet", action="store_true", help="no progress bar")
 
     pp = sub.add_parser("plot", help="draw region maps of a finished sweep")
     pp.add_argument("dir", help="sweep output directory")
@@ -51,12 +66,8 @@ def _parser() -> argparse.ArgumentParser:
 
     rb = sub.add_parser("robustness", help="Monte Carlo robustness study; write report.html, report.md, summary.json")
     rb.add_argument("file", help="robustness file (TOML with [robustness]), e.g. sweeps/robustness_paper.toml")
-    rb.add_argument("--out", required=True, help="output directory")
-    rb.add_argument("--resume", action="store_true", help="skip chunks already written")
-    rb.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
-    rb.add_argument("--chunk-size", type=int, default=None, help="settings per compiled call")
+    _engine_args(rb)
     rb.add_argument("--rerun", type=int, default=None, metavar="SAMPLE", help="re-simulate one sample with trajectories")
-    rb.add_argument("--quiet", action="store_true", help="no progress bar")
 
     mp = sub.add_parser("merge", help="join the slices of a sharded sweep")
     mp.add_argument("dirs", nargs="+", help="shard output directories")
@@ -126,8 +137,6 @@ def main(argv: list[str] | None = None) -> int:
             from smojax import sweep
 
             sw = sweep.load(args.file)  # validation happens here, before any compilation
-            if args.chunk_size is not None and args.chunk_size < 1:
-                raise ConfigError(f"--chunk-size: got {args.chunk_size}; must be >= 1")
             man = sweep.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
                                   chunk_size=args.chunk_size, progress=not args.quiet)
             _finish(sw, args.out, man, args.no_plot)
@@ -156,8 +165,6 @@ def main(argv: list[str] | None = None) -> int:
                 os.makedirs(args.out, exist_ok=True)
                 print(f"wrote {robustness.rerun(study, args.rerun, args.out)}")
                 return 0
-            if args.chunk_size is not None and args.chunk_size < 1:
-                raise ConfigError(f"--chunk-size: got {args.chunk_size}; must be >= 1")
             man = sweepmod.run_sweep(study.sweep, args.out, resume=args.resume, shard=args.shard,
                                      chunk_size=args.chunk_size, progress=not args.quiet)
             if man["missing"]:

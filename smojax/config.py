@@ -13,6 +13,7 @@ so this module needs neither JAX nor the model.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import math
@@ -298,7 +299,7 @@ def _static_values(file, key, ax, ck, allowed_config):
     return tuple(vals)
 
 
-def load_sweep(path: str, leaf_shapes: dict, scenarios, metric_names, allowed_config: dict) -> SweepSpec:
+def load_sweep(path: str, leaf_shapes: dict, scenarios, metric_names, allowed_config: dict, edit=None) -> SweepSpec:
     """Read and validate a sweep file.
 
     Args:
@@ -307,6 +308,9 @@ def load_sweep(path: str, leaf_shapes: dict, scenarios, metric_names, allowed_co
       scenarios: allowed base scenario names.
       metric_names: allowed metric names.
       allowed_config: ``{config key: tuple of allowed values}`` for the string-valued keys.
+      edit: optional ``edit(file, data) -> data`` applied to the parsed TOML before
+        validation (robustness and tuning files derive their sweep this way); it may
+        raise :class:`ConfigError`. The stored text stays the file's own.
 
     Raises:
       ConfigError: naming the file, key, value and rule.
@@ -322,6 +326,8 @@ def load_sweep(path: str, leaf_shapes: dict, scenarios, metric_names, allowed_co
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{file}: not valid TOML: {e}") from None
+    if edit is not None:
+        data = edit(file, copy.deepcopy(data))
     data, included = _include(file, data)
     text = text + "".join(f"\n# --- included {name}\n{body}" for name, body in included)
     return parse_sweep(file, data, text, leaf_shapes, scenarios, metric_names, allowed_config)

@@ -161,6 +161,14 @@ class SimConfig:
         if self.max_delay > 0 and not self.channel:
             bad("max_delay", self.max_delay, "0 unless channel = true")
 
+    def decimated(self, points: int = 2000) -> "SimConfig":
+        """This configuration saving about ``points`` trajectory samples (``save_every``
+        the largest divisor of the step count not above ``n_steps // points``)."""
+        keep = max(1, self.n_steps // points)
+        while self.n_steps % keep:
+            keep -= 1
+        return dataclasses.replace(self, save_every=keep)
+
     @property
     def n_slots(self) -> int:
         """Ring-buffer length of the link (1 when ``max_delay = 0``)."""

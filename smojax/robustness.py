@@ -23,21 +23,17 @@ whatever the chunk size or device count.
 from __future__ import annotations
 
 import base64
-import copy
 import dataclasses
 import io
 import json
 import math
 import os
 import re
-import tomllib
 
 import numpy as np
 
-from smojax import config as cfgmod
 from smojax import sweep as sweepmod
-from smojax.config import ConfigError, _did_you_mean, _err, _number
-from smojax.metrics import Metrics
+from smojax.config import _did_you_mean, _err, _number
 from smojax.params import CONTROLLERS
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
@@ -59,59 +55,52 @@ def load(path: str) -> Study:
     Raises:
       ConfigError: naming the file, key, value and rule.
     """
-    file = str(path)
-    try:
-        with open(path, "rb") as f:
-            text = f.read().decode("utf-8", errors="replace")
-        data = tomllib.loads(text)
-    except OSError as e:
-        raise ConfigError(f"{file}: cannot read the file ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{file}: not valid TOML: {e}") from None
-    rb = data.get("robustness")
-    if not isinstance(rb, dict):
-        raise _err(file, "robustness", rb, "a robustness file needs a [robustness] table (see sweeps/robustness_paper.toml)")
-    for k in rb:
-        if k not in ROBUSTNESS_KEYS:
-            raise _err(file, f"robustness.{k}", rb[k], f"unknown key{_did_you_mean(k, ROBUSTNESS_KEYS)}; allowed: {', '.join(ROBUSTNESS_KEYS)}")
-    n = int(_number(file, "robustness.n", rb.get("n", 10000), positive=True, integer=True))
-    worst = int(_number(file, "robustness.worst", rb.get("worst", 10), positive=True, integer=True))
-    bins = int(_number(file, "robustness.bins", rb.get("bins", 5), positive=True, integer=True))
-    ctrls = rb.get("controllers", [data.get("config", {}).get("controller", "smobc_task")])
-    if not isinstance(ctrls, list) or not ctrls:
-        raise _err(file, "robustness.controllers", ctrls, "a non-empty list of controller names")
-    for c in ctrls:
-        if c not in CONTROLLERS:
-            raise _err(file, "robustness.controllers", c, f"allowed: {', '.join(CONTROLLERS)}{_did_you_mean(str(c), CONTROLLERS)}")
-    if len(set(ctrls)) != len(ctrls):
-        raise _err(file, "robustness.controllers", ctrls, "names must be unique")
-    if "region" not in data:
-        raise _err(file, "region", None, "a robustness file needs [region] (t_max_s, err_metric, err_max): the success criterion")
-    axes = data.get("axes", [])
-    if not isinstance(axes, list) or not axes:
-        raise _err(file, "axes", axes, "at least one random [[axes]] table: the sampled factors")
-    groups = set()
-    for i, ax in enumerate(axes):
-        if not isinstance(ax, dict) or "random" not in ax:
-            raise _err(file, f"axes[{i}]", ax.get("path") if isinstance(ax, dict) else ax,
-                       "every axis of a robustness file is random (a sampled factor)")
-        if "config.controller" == ax.get("path"):
-            raise _err(file, f"axes[{i}].path", ax["path"], "list controllers in robustness.controllers")
-        groups.add(ax.get("group", ax.get("name", ax.get("path"))))
-    if len(groups) != 1:
-        raise _err(file, "axes", sorted(map(str, groups)), "all sampled factors share one group (one sample dimension)")
-    data = copy.deepcopy(data)
-    for ax in data["axes"]:
-        if isinstance(ax.get("random"), dict):
-            ax["random"]["n"] = n
-    if "controller" in data.get("config", {}):
-        del data["config"]["controller"]
-    data["axes"].insert(0, {"path": "config.controller", "name": "controller", "values": list(ctrls)})
-    data, _ = cfgmod._include(file, data)
-    spec = cfgmod.parse_sweep(file, data, text, sweepmod.leaf_shapes(), sweepmod.SCENARIOS, Metrics._fields,
-                              sweepmod.allowed_config())
-    sw = sweepmod.resolve(spec)
-    return Study(sw, tuple(ctrls), worst, bins, next(iter(groups)))
+    found = {}
+
+    def edit(file, data):
+        """Check [robustness] and turn the file into its sweep: n samples per axis, controllers as a static axis."""
+        rb = data.get("robustness")
+        if not isinstance(rb, dict):
+            raise _err(file, "robustness", rb, "a robustness file needs a [robustness] table (see sweeps/robustness_paper.toml)")
+        for k in rb:
+            if k not in ROBUSTNESS_KEYS:
+                raise _err(file, f"robustness.{k}", rb[k], f"unknown key{_did_you_mean(k, ROBUSTNESS_KEYS)}; allowed: {', '.join(ROBUSTNESS_KEYS)}")
+        n = int(_number(file, "robustness.n", rb.get("n", 10000), positive=True, integer=True))
+        found["worst"] = int(_number(file, "robustness.worst", rb.get("worst", 10), positive=True, integer=True))
+        found["bins"] = int(_number(file, "robustness.bins", rb.get("bins", 5), positive=True, integer=True))
+        ctrls = rb.get("controllers", [data.get("config", {}).get("controller", "smobc_task")])
+        if not isinstance(ctrls, list) or not ctrls:
+            raise _err(file, "robustness.controllers", ctrls, "a non-empty list of controller names")
+        for c in ctrls:
+            if c not in CONTROLLERS:
+                raise _err(file, "robustness.controllers", c, f"allowed: {', '.join(CONTROLLERS)}{_did_you_mean(str(c), CONTROLLERS)}")
+        if len(set(ctrls)) != len(ctrls):
+            raise _err(file, "robustness.controllers", ctrls, "names must be unique")
+        if "region" not in data:
+            raise _err(file, "region", None, "a robustness file needs [region] (t_max_s, err_metric, err_max): the success criterion")
+        axes = data.get("axes", [])
+        if not isinstance(axes, list) or not axes:
+            raise _err(file, "axes", axes, "at least one random [[axes]] table: the sampled factors")
+        groups = set()
+        for i, ax in enumerate(axes):
+            if not isinstance(ax, dict) or "random" not in ax:
+                raise _err(file, f"axes[{i}]", ax.get("path") if isinstance(ax, dict) else ax,
+                           "every axis of a robustness file is random (a sampled factor)")
+            if "config.controller" == ax.get("path"):
+                raise _err(file, f"axes[{i}].path", ax["path"], "list controllers in robustness.controllers")
+            groups.add(ax.get("group", ax.get("name", ax.get("path"))))
+        if len(groups) != 1:
+            raise _err(file, "axes", sorted(map(str, groups)), "all sampled factors share one group (one sample dimension)")
+        for ax in axes:
+            if isinstance(ax.get("random"), dict):
+                ax["random"]["n"] = n
+        data.get("config", {}).pop("controller", None)
+        axes.insert(0, {"path": "config.controller", "name": "controller", "values": list(ctrls)})
+        found["controllers"], found["group"] = tuple(ctrls), next(iter(groups))
+        return data
+
+    sw = sweepmod.load(path, edit)
+    return Study(sw, found["controllers"], found["worst"], found["bins"], found["group"])
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -365,11 +354,7 @@ def rerun(study: Study, sample: int, out: str) -> str:
         raise ValueError(f"--rerun: got {sample}; a sample index in [0, {n - 1}]")
     trajs = {}
     for i, c in enumerate(study.controllers):
-        cfg = sweepmod.config_for(study.sweep, i)
-        keep = max(1, cfg.n_steps // 2000)
-        while cfg.n_steps % keep:
-            keep -= 1
-        cfg = dataclasses.replace(cfg, save_every=keep)
+        cfg = sweepmod.config_for(study.sweep, i).decimated()
         p = jax.tree_util.tree_map(lambda x: x[0], sweepmod.build_batch(study.sweep, np.array([i * n + sample])))
         res = simulate(p, cfg)
         trajs[c] = {"t": np.asarray(res.traj.t), "eps": np.asarray(res.traj.diag.eps), "e": np.asarray(res.traj.diag.e),

@@ -123,14 +123,19 @@ def _end_effectors(robot, q) -> np.ndarray:
     return np.asarray(jax.vmap(end_effector)(robot, jnp.asarray(q)))
 
 
-def load(path: str) -> Sweep:
+def load(path: str, edit=None) -> Sweep:
     """Read, validate and resolve a sweep file (no compilation happens here).
+
+    Args:
+      path: the TOML file.
+      edit: optional ``edit(file, data) -> data`` applied to the parsed TOML first
+        (see :func:`smojax.config.load_sweep`).
 
     Raises:
       ConfigError: with the file, key, value and rule of the first problem found.
     """
     metric_names = Metrics._fields
-    spec = cfgmod.load_sweep(path, leaf_shapes(), SCENARIOS, metric_names, allowed_config())
+    spec = cfgmod.load_sweep(path, leaf_shapes(), SCENARIOS, metric_names, allowed_config(), edit)
     return resolve(spec)
 
 

@@ -38,8 +38,7 @@ import numpy as np
 import optax
 
 from smojax._types import Array, cast_tree
-from smojax.metrics import Metrics
-from smojax.metrics import finalize
+from smojax.metrics import Metrics, finalize
 from smojax.metrics import init as metrics_init
 from smojax.params import Params, SimConfig
 from smojax.step import initial_carry, make_step

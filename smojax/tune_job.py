@@ -33,14 +33,12 @@ exponents, random search; training and held-out samples), ``before_after.png``,
 
 from __future__ import annotations
 
-import copy
 import csv
 import dataclasses
 import json
 import math
 import os
 import time
-import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -222,23 +220,16 @@ def load(path: str) -> TuneJob:
     swept = {a.leaf for a in sw.spec.axes}
     spec = parse_tune(file, sw.spec.extra["tune"], sweepmod.leaf_shapes(), swept, sw.spec.seed)
     random_axes = [a for a in sw.spec.axes if a.kind == "random"]
-    if random_axes:
-        with open(path, "rb") as f:
-            data = tomllib.loads(f.read().decode("utf-8", errors="replace"))
-        data = copy.deepcopy(data)
+
+    def held_out(file, data):
+        """The same random axes drawn again: another seed, ``validation.n`` samples."""
         data.setdefault("sweep", {})["seed"] = spec.validation_seed
         for ax in data.get("axes", []):
-            if "random" in ax:
+            if isinstance(ax, dict) and "random" in ax:
                 ax["random"]["n"] = spec.validation_n
-        from smojax import config as cfgmod
-        from smojax.metrics import Metrics
+        return data
 
-        data, _ = cfgmod._include(file, data)
-        vspec = cfgmod.parse_sweep(file, data, sw.spec.text, sweepmod.leaf_shapes(), sweepmod.SCENARIOS,
-                                   Metrics._fields, sweepmod.allowed_config())
-        val = sweepmod.resolve(vspec)
-    else:
-        val = sw
+    val = sweepmod.load(path, held_out) if random_axes else sw
     return TuneJob(sw, val, spec, bool(random_axes))
 
 
@@ -311,11 +302,7 @@ def evaluate(job: TuneJob, batch, u) -> dict[str, float]:
 
 def _trajectory(job: TuneJob, u) -> dict:
     """A decimated trajectory of the first held-out sample at ``u`` (for before/after plots)."""
-    cfg = job.train.config
-    keep = max(1, cfg.n_steps // 2000)
-    while cfg.n_steps % keep:
-        keep -= 1
-    cfg = dataclasses.replace(cfg, save_every=keep)
+    cfg = job.train.config.decimated()
     p0 = jax.tree_util.tree_map(lambda x: x[0], sweepmod.build_batch(job.validation, np.arange(1)))
     p = tune.apply(p0, job.spec.trainables, jnp.asarray(u))
     res = simulate(p, cfg)
