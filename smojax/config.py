@@ -65,7 +65,7 @@ _NONNEG = re.compile(
 )
 _PROBABILITY = re.compile(r"^imp\.loss$")
 _EXPONENT = re.compile(r"^(smo\.sigma1|kobs\.sigma3|joint\.sigma2|task\.sigma4)$")
-_RELATIVE = re.compile(r"^unc\.rel_(H|C|l1|l2)$")
+_RELATIVE = re.compile(r"^unc\.rel_(H|C|l1|l2|m|I|lc2)$")
 
 
 class ConfigError(ValueError):

@@ -42,6 +42,14 @@ def nominal_robot(p: Params):
     return with_link_lengths(r, r.l1 * (1.0 + p.unc.rel_l1), r.l2 * (1.0 + p.unc.rel_l2))
 
 
+def plant_robot(p: Params):
+    """The plant's physical parameters: Table 1's with the relative errors ``unc.rel_m``,
+    ``unc.rel_I``, ``unc.rel_lc2`` applied (equal to ``p.robot`` when they are zero)."""
+    r, u = p.robot, p.unc
+    return r._replace(m1=r.m1 * (1.0 + u.rel_m[:, 0]), m2=r.m2 * (1.0 + u.rel_m[:, 1]),
+                      I1=r.I1 * (1.0 + u.rel_I[:, 0]), I2=r.I2 * (1.0 + u.rel_I[:, 1]), l3=r.l3 * (1.0 + u.rel_lc2))
+
+
 def _measure(t, x: State, p: Params, cfg: SimConfig):
     """Model quantities and the measurement record at (t, x)."""
     rob = p.robot
@@ -131,11 +139,12 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig, li=None) -> tuple[State
     """
     exact = cfg.sign == "exact"
     m, J, Xd, Gx = _measure(t, x, p, cfg)
-    rob, unc = p.robot, p.unc
+    unc = p.unc
     H, C = m.H, m.C
-    Ct = _pair(functools.partial(coriolis_matrix, form="christoffel"))(rob, x.q, x.qd)
-    g = _pair(functools.partial(gravity, form=cfg.gravity))(rob, x.q)
-    Ht = (1.0 + unc.rel_H)[:, None, None] * H
+    plant = plant_robot(p)
+    Ct = _pair(functools.partial(coriolis_matrix, form="christoffel"))(plant, x.q, x.qd)
+    g = _pair(functools.partial(gravity, form=cfg.gravity))(plant, x.q)
+    Ht = (1.0 + unc.rel_H)[:, None, None] * _pair(mass_matrix)(plant, x.q)
     fric = unc.viscous * x.qd + unc.coulomb * jnp.tanh(x.qd / unc.coulomb_vel[:, None])
     dist = _pair(disturbance, in_axes=(0, None))(unc, t)
     tau_ext = matvec(transpose(J), m.f_sensed)

@@ -40,6 +40,11 @@ class Uncertainty(NamedTuple):
       dist_amp, dist_freq, dist_phase: (2, 2) disturbance ``amp sin(freq t + phase)``
         [N m], [rad/s], [rad].
       rel_l1, rel_l2: (2,) relative error of the controller's nominal link lengths [-].
+      rel_m: (2, 2) relative error of the plant's link masses ``(m1, m2)`` vs Table 1 [-].
+      rel_I: (2, 2) relative error of the plant's link inertias ``(I1, I2)`` [-].
+      rel_lc2: (2,) relative error of the plant's link-2 centre-of-mass distance ``l3`` [-].
+        These three perturb the plant only (its H, C and g); the controllers and the
+        observers keep Table 1's values, so they act as parametric uncertainty.
     """
 
     rel_H: Array
@@ -52,6 +57,9 @@ class Uncertainty(NamedTuple):
     dist_phase: Array
     rel_l1: Array
     rel_l2: Array
+    rel_m: Array = jnp.zeros((2, 2))
+    rel_I: Array = jnp.zeros((2, 2))
+    rel_lc2: Array = jnp.zeros(2)
 
 
 class ThetaScenario(NamedTuple):
@@ -101,7 +109,7 @@ class Wall(NamedTuple):
 def no_uncertainty() -> Uncertainty:
     """All uncertainty terms zero (the nominal plant)."""
     z2, z22 = jnp.zeros(2), jnp.zeros((2, 2))
-    return Uncertainty(z2, z2, z22, z22, jnp.full(2, 0.01), z22, z22, z22, z2, z2)
+    return Uncertainty(z2, z2, z22, z22, jnp.full(2, 0.01), z22, z22, z22, z2, z2, z22, z22, z2)
 
 
 def default_uncertainty() -> Uncertainty:
@@ -121,6 +129,9 @@ def default_uncertainty() -> Uncertainty:
         dist_phase=jnp.array([[0.0, 0.5], [1.0, 1.5]]),
         rel_l1=jnp.full(2, 0.05),
         rel_l2=jnp.full(2, -0.05),
+        rel_m=jnp.zeros((2, 2)),
+        rel_I=jnp.zeros((2, 2)),
+        rel_lc2=jnp.zeros(2),
     )
 
 

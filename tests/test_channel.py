@@ -92,3 +92,20 @@ def test_sensor_noise_reaches_the_controller_only_when_on():
     assert float(off.metrics.tv_tau_Nm) == float(base.metrics.tv_tau_Nm)
     assert float(on.metrics.tv_tau_Nm) > float(base.metrics.tv_tau_Nm)
     assert int(on.status) == 0
+
+
+def test_plant_parameter_errors_perturb_the_plant_only():
+    from smojax.step import plant_robot
+
+    p, cfg = scenario("s1", horizon=0.3)
+    assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(plant_robot(p), p.robot))
+    q = p._replace(unc=p.unc._replace(rel_m=jnp.asarray([[0.2, -0.1], [0.0, 0.3]]), rel_I=jnp.full((2, 2), 0.1),
+                                      rel_lc2=jnp.asarray([0.05, 0.0])))
+    r = plant_robot(q)
+    np.testing.assert_allclose(np.asarray(r.m1), np.asarray(p.robot.m1) * [1.2, 1.0])
+    np.testing.assert_allclose(np.asarray(r.m2), np.asarray(p.robot.m2) * [0.9, 1.3])
+    np.testing.assert_allclose(np.asarray(r.l3), np.asarray(p.robot.l3) * [1.05, 1.0])
+    base, pert = simulate(p, cfg), simulate(q, cfg)
+    assert int(pert.status) == 0
+    assert float(pert.metrics.eps_d_mm) != float(base.metrics.eps_d_mm)  # the plant, not the model, changed
+    assert float(pert.metrics.tau_peak_Nm) != float(base.metrics.tau_peak_Nm)
