@@ -264,21 +264,32 @@ def _round_u(job: TuneJob, u) -> tuple[np.ndarray, dict]:
     return u, fracs
 
 
-def evaluate(job: TuneJob, batch, u) -> dict[str, float]:
-    """True (non-smooth) and surrogate metrics over a batch of samples at ``u``."""
+def make_evaluator(job: TuneJob):
+    """``run(batch, u) -> (metrics, status, per-sample objective)``, compiled once per batch shape."""
     cfg = job.train.config
     ts = job.spec.trainables
     obj = tune.objective(job.spec.objective, job.spec.constraints)
 
     @jax.jit
-    def run(u):
+    def run(batch, u):
         def one(p):
             m, st = tune.run_metrics_status(tune.apply(p, ts, u), cfg)
             return m, st, obj(m)
 
         return jax.vmap(one)(batch)
 
-    m, st, loss = run(jnp.asarray(u))
+    return run
+
+
+def evaluate(job: TuneJob, batch, u, run=None) -> dict[str, float]:
+    """True (non-smooth) and surrogate metrics over a batch of samples at ``u``.
+
+    ``run``: an evaluator from :func:`make_evaluator`, shared across calls so that
+    candidates of one batch shape compile once.
+    """
+    cfg = job.train.config
+    run = run or make_evaluator(job)
+    m, st, loss = run(batch, jnp.asarray(u))
     ok = np.asarray(st) == 0
     ts_ = np.where(ok, np.asarray(m.t_settle_s), np.inf)
     err = np.asarray(m.e_ss_rad if cfg.space == "joint" else m.eps_ss_mm)
@@ -345,10 +356,10 @@ def run(job: TuneJob, out: str, progress: bool = True) -> dict:
         U, L = tune.random_search(loss, u0, n_cand, spread=spec.random_spread, seed=spec.seed + 7919)
         candidates["random_search"] = U[int(np.argmin(np.where(np.isfinite(L), L, np.inf)))]
         t_rs = time.perf_counter() - t1
-    rows = []
+    rows, ev = [], make_evaluator(job)
     for name, u in candidates.items():
         for split, b in (("train", train), ("validation", val)):
-            rows.append({"candidate": name, "samples": split, **evaluate(job, b, u)})
+            rows.append({"candidate": name, "samples": split, **evaluate(job, b, u, ev)})
 
     final_name = "tuned_odd" if "tuned_odd" in candidates else "tuned"
     by = {(r["candidate"], r["samples"]): r for r in rows}
