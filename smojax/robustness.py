@@ -185,7 +185,9 @@ def analyse(study: Study, ds) -> dict:
                          "spearman_failure": spearman(v, fail), "failure_rate_by_bin": rates,
                          "bin_edges": [float(e) for e in edges],
                          "spread": float(np.nanmax(rates) - np.nanmin(rates)) if np.isfinite(rates).any() else math.nan})
-        sens.sort(key=lambda s: -(abs(s["spearman_failure"]) if np.isfinite(s["spearman_failure"]) else -1))
+        # strongest association with failure first; where nothing fails, with the settling time
+        sens.sort(key=lambda s: tuple(-abs(s[k]) if np.isfinite(s[k]) else 1.0
+                                      for k in ("spearman_failure", "spearman_t_settle")))
         out["controllers"][c] = {
             "success_rate": k / n, "success_ci95": [lo, hi], "n_success": k,
             "status_counts": {name: int((status == code).sum()) for code, name in ((0, "ok"), (1, "nonfinite"), (2, "diverged"))},
@@ -283,7 +285,8 @@ def _markdown(study: Study, s: dict) -> str:
             L.append(f"| {k} | {vals[0]} | {vals[1]} | {vals[2]} |")
     L += ["", "![distributions](IMG:distributions)", "", "## What drives failure", "",
           "Spearman rank correlation of each factor with failure (1 = failed) and with the settling time, and the "
-          f"failure rate in {study.bins} quantile bins of the factor (low to high).", ""]
+          f"failure rate in {study.bins} quantile bins of the factor (low to high); ranked by |rho(failure)|, "
+          "then by |rho(t_settle)| (rho(failure) is nan when no sample, or every sample, failed).", ""]
     for c, v in s["controllers"].items():
         L += [f"### {c}", "", "| factor | rho(failure) | rho(t_settle) | failure rate by bin |", "|---|---|---|---|"]
         for t in v["sensitivity"]:
