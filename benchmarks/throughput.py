@@ -76,7 +76,9 @@ def check_reference():
 
 def bench_smojax(batch, dtype, integrator, quick):
     n = _steps_for(batch, quick)
-    p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype)
+    # as a sweep compiles it when the file never sets the plant-error or saturation leaves
+    p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype,
+                      plant_errors=False, saturation=False)
     bp = broadcast_params(p, batch)
     t0 = time.perf_counter()
     jax.block_until_ready(simulate_batch(bp, cfg))

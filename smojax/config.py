@@ -38,6 +38,8 @@ CONFIG_KEYS = (
     "channel",
     "max_delay",
     "sensors",
+    "plant_errors",
+    "saturation",
 )
 AXIS_KEYS = ("path", "name", "group", "values", "linspace", "logspace", "random")
 AXIS_KINDS = ("values", "linspace", "logspace", "random")
@@ -294,7 +296,7 @@ def _static_values(file, key, ax, ck, allowed_config):
             raise _err(file, f"{key}.values", v, f"allowed: {', '.join(map(str, allowed_config[ck]))}")
         if ck in ("dt", "horizon"):
             _number(file, f"{key}.values", v, positive=True)
-        if ck in ("force_feedback", "channel", "sensors") and not isinstance(v, bool):
+        if ck in ("force_feedback", "channel", "sensors", "plant_errors", "saturation") and not isinstance(v, bool):
             raise _err(file, f"{key}.values", v, "true or false")
     return tuple(vals)
 
@@ -399,7 +401,7 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
             _number(file, key, v, positive=True)
         if k == "save_every" and v is not None:
             _number(file, key, v, positive=True, integer=True)
-        if k in ("force_feedback", "channel", "sensors") and not isinstance(v, bool):
+        if k in ("force_feedback", "channel", "sensors", "plant_errors", "saturation") and not isinstance(v, bool):
             raise _err(file, key, v, "true or false")
         if k == "max_delay":
             _number(file, key, v)

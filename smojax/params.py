@@ -102,6 +102,11 @@ class SimConfig:
       max_delay: the largest delay the buffer holds [s] (``delay + jitter_amp`` of every
         setting must not exceed it).
       sensors: add sensor noise and quantisation to what the controllers read.
+      plant_errors: apply ``unc.rel_m``, ``unc.rel_I``, ``unc.rel_lc2`` to the plant.
+        ``False`` skips that computation and is exact only when they are all zero
+        (the sweep loader switches it off for files that never set them).
+      saturation: clip the applied torque at ``imp.tau_max``; ``False`` is exact only
+        when ``tau_max`` is infinite (switched off the same way).
     """
 
     controller: str = "smobc_task"
@@ -118,6 +123,8 @@ class SimConfig:
     channel: bool = False
     max_delay: float = 0.0
     sensors: bool = False
+    plant_errors: bool = True
+    saturation: bool = True
 
     def __post_init__(self):
         def bad(field, value, allowed):
@@ -153,7 +160,7 @@ class SimConfig:
             bad("force_feedback", self.force_feedback, "true or false")
         if self.dtype not in DTYPES:
             bad("dtype", self.dtype, ", ".join(DTYPES))
-        for f in ("channel", "sensors"):
+        for f in ("channel", "sensors", "plant_errors", "saturation"):
             if not isinstance(getattr(self, f), bool):
                 bad(f, getattr(self, f), "true or false")
         if not (isinstance(self.max_delay, (int, float)) and 0 <= self.max_delay < math.inf):

@@ -141,10 +141,10 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig, li=None) -> tuple[State
     m, J, Xd, Gx = _measure(t, x, p, cfg)
     unc = p.unc
     H, C = m.H, m.C
-    plant = plant_robot(p)
+    plant = plant_robot(p) if cfg.plant_errors else p.robot
     Ct = _pair(functools.partial(coriolis_matrix, form="christoffel"))(plant, x.q, x.qd)
     g = _pair(functools.partial(gravity, form=cfg.gravity))(plant, x.q)
-    Ht = (1.0 + unc.rel_H)[:, None, None] * _pair(mass_matrix)(plant, x.q)
+    Ht = (1.0 + unc.rel_H)[:, None, None] * (_pair(mass_matrix)(plant, x.q) if cfg.plant_errors else H)
     fric = unc.viscous * x.qd + unc.coulomb * jnp.tanh(x.qd / unc.coulomb_vel[:, None])
     dist = _pair(disturbance, in_axes=(0, None))(unc, t)
     tau_ext = matvec(transpose(J), m.f_sensed)
@@ -162,10 +162,14 @@ def vector_field(t, x: State, p: Params, cfg: SimConfig, li=None) -> tuple[State
     Ht_inv = inv2(Ht)
     H_inv = inv2(H)
     tau_cmd = tau_ctrl + alpha * theta_r
-    tau = chan.saturate(p.imp, tau_cmd)
-    # the clipped excess enters the plant explicitly (exactly 0 without saturation); the
-    # observer is fed the commanded torque, so Theta absorbs the saturation
-    a_q = matvec(Ht_inv, tau_ctrl + alpha * theta_ns + rest + (tau - tau_cmd))
+    if cfg.saturation:
+        # the clipped excess enters the plant explicitly (exactly 0 when nothing clips); the
+        # observer is fed the commanded torque, so Theta absorbs the saturation
+        tau = chan.saturate(p.imp, tau_cmd)
+        rest = rest + (tau - tau_cmd)
+    else:
+        tau = tau_cmd
+    a_q = matvec(Ht_inv, tau_ctrl + alpha * theta_ns + rest)
     feed = tau_ext if cfg.force_feedback else jnp.zeros_like(tau_ext)
     a_delta = matvec(H_inv, tau_ctrl + alpha * theta_ns + feed - matvec(C, x.delta))
     P, R = alpha * Ht_inv, (1.0 - alpha) * H_inv

@@ -162,6 +162,12 @@ def _impairment_config(spec: SweepSpec) -> dict:
         vals += [max(a.values) for a in spec.axes if a.leaf == leaf]
         return max(vals)
 
+    # structure that the file never uses is compiled out (exact: those leaves keep their
+    # neutral defaults, 0 and inf)
+    if not used & {"unc.rel_m", "unc.rel_I", "unc.rel_lc2"}:
+        over.setdefault("plant_errors", False)
+    if "imp.tau_max" not in used:
+        over.setdefault("saturation", False)
     need = top("imp.delay") + top("imp.jitter_amp")
     if over.get("channel") and need > 0:
         if "max_delay" in spec.config and spec.config["max_delay"] + 1e-12 < need:

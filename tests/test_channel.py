@@ -109,3 +109,25 @@ def test_plant_parameter_errors_perturb_the_plant_only():
     assert int(pert.status) == 0
     assert float(pert.metrics.eps_d_mm) != float(base.metrics.eps_d_mm)  # the plant, not the model, changed
     assert float(pert.metrics.tau_peak_Nm) != float(base.metrics.tau_peak_Nm)
+
+
+@pytest.mark.parametrize("name", ["s1", "joint"])
+def test_compiling_out_unused_plant_errors_and_saturation_is_exact(name):
+    p, cfg = scenario(name, horizon=0.3)
+    full = simulate(p, cfg)
+    lean = simulate(p, dataclasses.replace(cfg, plant_errors=False, saturation=False))
+    for k in full.metrics._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(lean.metrics, k)), np.asarray(getattr(full.metrics, k)), err_msg=k)
+
+
+def test_sweep_loader_compiles_out_only_what_the_file_never_sets(tmp_path):
+    from smojax import sweep
+
+    base = '[sweep]\nname = "x"\nscenario = "s1"\n'
+    f = tmp_path / "a.toml"
+    f.write_text(base)
+    cfg = sweep.load(str(f)).config
+    assert not cfg.plant_errors and not cfg.saturation and not cfg.channel and not cfg.sensors
+    f.write_text(base + '[params]\n"imp.tau_max" = 30.0\n[[axes]]\npath = "unc.rel_m[0,1]"\nvalues = [0.0, 0.1]\n')
+    cfg = sweep.load(str(f)).config
+    assert cfg.plant_errors and cfg.saturation
