@@ -26,7 +26,8 @@ true signals (encoder-side observers). The controllers' model terms ``H``, ``C``
 ``Jbar`` stay at the true configuration.
 
 **Actuators.** The applied torque is ``clip(tau, -tau_max, tau_max)`` per joint
-(``tau_max = inf``: off); metrics see the applied torque.
+(``tau_max = inf``: off); metrics see the applied torque. ``SimConfig.saturation = False``
+compiles the clip out (what sweeps that never set ``imp.tau_max`` do).
 
 With every magnitude zero (and ``tau_max = inf``) the impaired loop computes exactly
 the nominal one (tested bit for bit).
