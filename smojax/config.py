@@ -74,33 +74,36 @@ class ConfigError(ValueError):
     """A problem in a sweep file: ``file: key: got value; rule``."""
 
 
-def _err(file, key, value, rule) -> ConfigError:
+def rule_error(file, key, value, rule) -> ConfigError:
+    """The error for one rule broken: ``file: key: got value; rule`` (used by every file reader)."""
     return ConfigError(f"{file}: {key}: got {value!r}; {rule}")
 
 
-def _did_you_mean(word, options) -> str:
+def did_you_mean(word, options) -> str:
+    """`` (did you mean 'x'?)`` for the closest option, or ``""``."""
     close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.5)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _check_keys(file, where, table, allowed):
     if not isinstance(table, dict):
-        raise _err(file, where, table, "expected a table")
+        raise rule_error(file, where, table, "expected a table")
     for k in table:
         if k not in allowed:
-            raise _err(file, f"{where}.{k}" if where else k, table[k],
-                       f"unknown key{_did_you_mean(k, allowed)}; allowed: {', '.join(allowed)}")
+            raise rule_error(file, f"{where}.{k}" if where else k, table[k],
+                       f"unknown key{did_you_mean(k, allowed)}; allowed: {', '.join(allowed)}")
 
 
-def _number(file, key, v, *, positive=False, integer=False):
+def check_number(file, key, v, *, positive=False, integer=False):
+    """``v`` if it is a finite number (optionally > 0, an integer), else a :func:`rule_error`."""
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(file, key, v, "expected a number")
+        raise rule_error(file, key, v, "expected a number")
     if integer and not isinstance(v, int):
-        raise _err(file, key, v, "expected an integer")
+        raise rule_error(file, key, v, "expected an integer")
     if not math.isfinite(v):
-        raise _err(file, key, v, "expected a finite number")
+        raise rule_error(file, key, v, "expected a finite number")
     if positive and v <= 0:
-        raise _err(file, key, v, "must be > 0")
+        raise rule_error(file, key, v, "must be > 0")
     return v
 
 
@@ -109,31 +112,31 @@ def parse_exponent(file, key, v) -> float:
     if isinstance(v, str):
         m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", v)
         if not m:
-            raise _err(file, key, v, "an exponent is a number in (0, 1) or a string 'p/q'")
+            raise rule_error(file, key, v, "an exponent is a number in (0, 1) or a string 'p/q'")
         p, q = int(m.group(1)), int(m.group(2))
         if p % 2 == 0 or q % 2 == 0 or not 0 < p < q:
-            raise _err(file, key, v, "p/q must be positive odd integers with p < q")
+            raise rule_error(file, key, v, "p/q must be positive odd integers with p < q")
         return float(Fraction(p, q))
-    x = _number(file, key, v)
+    x = check_number(file, key, v)
     if not 0 < x < 1:
-        raise _err(file, key, v, "an exponent must lie in (0, 1)")
+        raise rule_error(file, key, v, "an exponent must lie in (0, 1)")
     return float(x)
 
 
 def parse_path(file, key, path: str, leaf_shapes: dict) -> tuple[str, tuple[int, ...]]:
     """Split ``"init.q0[0,1]"`` into ``("init.q0", (0, 1))`` and check it exists."""
     if not isinstance(path, str):
-        raise _err(file, key, path, "a leaf path is a string such as 'task.k4c' or 'init.q0[0,1]'")
+        raise rule_error(file, key, path, "a leaf path is a string such as 'task.k4c' or 'init.q0[0,1]'")
     m = re.fullmatch(r"([A-Za-z_][\w.]*)(?:\[([\d\s,]+)\])?", path)
     if not m:
-        raise _err(file, key, path, "a leaf path is a string such as 'task.k4c' or 'init.q0[0,1]'")
+        raise rule_error(file, key, path, "a leaf path is a string such as 'task.k4c' or 'init.q0[0,1]'")
     base, idx = m.group(1), m.group(2)
     if base not in leaf_shapes:
-        raise _err(file, key, path, f"unknown parameter{_did_you_mean(base, leaf_shapes)}")
+        raise rule_error(file, key, path, f"unknown parameter{did_you_mean(base, leaf_shapes)}")
     index = tuple(int(i) for i in idx.split(",")) if idx else ()
     shape = leaf_shapes[base]
     if len(index) > len(shape) or any(i >= n for i, n in zip(index, shape)):
-        raise _err(file, key, path, f"index out of range for a leaf of shape {shape}")
+        raise rule_error(file, key, path, f"index out of range for a leaf of shape {shape}")
     return base, index
 
 
@@ -141,17 +144,17 @@ def check_leaf_value(file, key, leaf: str, v):
     """Validate one value for a leaf path by its rule (positive gains, exponents...)."""
     if _EXPONENT.match(leaf):
         return parse_exponent(file, key, v)
-    x = float(_number(file, key, v))
+    x = float(check_number(file, key, v))
     if _POSITIVE.match(leaf) and x <= 0:
-        raise _err(file, key, v, f"{leaf} must be > 0")
+        raise rule_error(file, key, v, f"{leaf} must be > 0")
     if _NONNEG.match(leaf) and x < 0:
-        raise _err(file, key, v, f"{leaf} must be >= 0")
+        raise rule_error(file, key, v, f"{leaf} must be >= 0")
     if _PROBABILITY.match(leaf) and not 0 <= x <= 1:
-        raise _err(file, key, v, f"{leaf} is a probability in [0, 1]")
+        raise rule_error(file, key, v, f"{leaf} is a probability in [0, 1]")
     if leaf == "imp.tau_max" and x <= 0:
-        raise _err(file, key, v, "imp.tau_max must be > 0 (omit it for no saturation)")
+        raise rule_error(file, key, v, "imp.tau_max must be > 0 (omit it for no saturation)")
     if _RELATIVE.match(leaf) and x <= -1:
-        raise _err(file, key, v, f"{leaf} is relative and must be > -1")
+        raise rule_error(file, key, v, f"{leaf} is relative and must be > -1")
     return x
 
 
@@ -224,24 +227,24 @@ class SweepSpec:
 def _axis_values(file, key, ax: dict, leaf: str, seed: int, axis_number: int):
     kinds = [k for k in AXIS_KINDS if k in ax]
     if len(kinds) != 1:
-        raise _err(file, key, {k: ax[k] for k in kinds} or None,
+        raise rule_error(file, key, {k: ax[k] for k in kinds} or None,
                    "give exactly one of values, linspace, logspace, random")
     kind = kinds[0]
     spec = ax[kind]
     log = False
     if kind == "values":
         if not isinstance(spec, list) or not spec:
-            raise _err(file, f"{key}.values", spec, "a non-empty list")
+            raise rule_error(file, f"{key}.values", spec, "a non-empty list")
         vals = [check_leaf_value(file, f"{key}.values", leaf, v) for v in spec]
     elif kind in ("linspace", "logspace"):
         if not (isinstance(spec, list) and len(spec) == 3):
-            raise _err(file, f"{key}.{kind}", spec, f"{kind} = [start, stop, count]")
-        a = _number(file, f"{key}.{kind}", spec[0])
-        b = _number(file, f"{key}.{kind}", spec[1])
-        n = _number(file, f"{key}.{kind}", spec[2], positive=True, integer=True)
+            raise rule_error(file, f"{key}.{kind}", spec, f"{kind} = [start, stop, count]")
+        a = check_number(file, f"{key}.{kind}", spec[0])
+        b = check_number(file, f"{key}.{kind}", spec[1])
+        n = check_number(file, f"{key}.{kind}", spec[2], positive=True, integer=True)
         if kind == "logspace":
             if a <= 0 or b <= 0:
-                raise _err(file, f"{key}.logspace", spec, "logspace endpoints must be > 0 (values, not exponents)")
+                raise rule_error(file, f"{key}.logspace", spec, "logspace endpoints must be > 0 (values, not exponents)")
             vals = [a * (b / a) ** (i / (n - 1)) if n > 1 else a for i in range(n)]
             log = True
         else:
@@ -258,22 +261,22 @@ def _random_values(file, key, spec, seed, axis_number):
     import random
 
     if not isinstance(spec, dict):
-        raise _err(file, key, spec, "random = {dist = '...', n = N, ...}")
+        raise rule_error(file, key, spec, "random = {dist = '...', n = N, ...}")
     dist = spec.get("dist")
     if dist not in DISTRIBUTIONS:
-        raise _err(file, f"{key}.dist", dist, f"allowed: {', '.join(DISTRIBUTIONS)}")
+        raise rule_error(file, f"{key}.dist", dist, f"allowed: {', '.join(DISTRIBUTIONS)}")
     allowed = ("dist", "n") + DISTRIBUTIONS[dist]
     _check_keys(file, key, spec, allowed)
-    n = _number(file, f"{key}.n", spec.get("n"), positive=True, integer=True)
+    n = check_number(file, f"{key}.n", spec.get("n"), positive=True, integer=True)
     a_name, b_name = DISTRIBUTIONS[dist]
-    a = _number(file, f"{key}.{a_name}", spec.get(a_name))
-    b = _number(file, f"{key}.{b_name}", spec.get(b_name))
+    a = check_number(file, f"{key}.{a_name}", spec.get(a_name))
+    b = check_number(file, f"{key}.{b_name}", spec.get(b_name))
     if dist in ("uniform", "loguniform") and not a < b:
-        raise _err(file, f"{key}.{b_name}", b, f"must be > {a_name} = {a}")
+        raise rule_error(file, f"{key}.{b_name}", b, f"must be > {a_name} = {a}")
     if dist == "loguniform" and a <= 0:
-        raise _err(file, f"{key}.{a_name}", a, "must be > 0 for loguniform")
+        raise rule_error(file, f"{key}.{a_name}", a, "must be > 0 for loguniform")
     if dist in ("normal", "lognormal") and b <= 0:
-        raise _err(file, f"{key}.{b_name}", b, "must be > 0")
+        raise rule_error(file, f"{key}.{b_name}", b, "must be > 0")
     # An explicit, per-axis stream: (seed, axis number) -> Mersenne Twister; no hidden global state.
     rng = random.Random(f"smojax:{seed}:{axis_number}")
     if dist == "uniform":
@@ -287,17 +290,17 @@ def _random_values(file, key, spec, seed, axis_number):
 
 def _static_values(file, key, ax, ck, allowed_config):
     if set(ax) & {"linspace", "logspace", "random"} or "values" not in ax:
-        raise _err(file, key, ax.get("path"), "a static (config.*) axis takes an explicit 'values' list")
+        raise rule_error(file, key, ax.get("path"), "a static (config.*) axis takes an explicit 'values' list")
     vals = ax["values"]
     if not isinstance(vals, list) or not vals:
-        raise _err(file, f"{key}.values", vals, "a non-empty list")
+        raise rule_error(file, f"{key}.values", vals, "a non-empty list")
     for v in vals:
         if ck in allowed_config and v not in allowed_config[ck]:
-            raise _err(file, f"{key}.values", v, f"allowed: {', '.join(map(str, allowed_config[ck]))}")
+            raise rule_error(file, f"{key}.values", v, f"allowed: {', '.join(map(str, allowed_config[ck]))}")
         if ck in ("dt", "horizon"):
-            _number(file, f"{key}.values", v, positive=True)
+            check_number(file, f"{key}.values", v, positive=True)
         if ck in ("force_feedback", "channel", "sensors", "plant_errors", "saturation") and not isinstance(v, bool):
-            raise _err(file, f"{key}.values", v, "true or false")
+            raise rule_error(file, f"{key}.values", v, "true or false")
     return tuple(vals)
 
 
@@ -348,7 +351,7 @@ def _include(file: str, data: dict) -> tuple[dict, list[tuple[str, str]]]:
     if isinstance(inc, str):
         inc = [inc]
     if not isinstance(inc, list) or not all(isinstance(x, str) for x in inc):
-        raise _err(file, "sweep.include", inc, "a file name or a list of file names (relative to this file)")
+        raise rule_error(file, "sweep.include", inc, "a file name or a list of file names (relative to this file)")
     merged, texts = {}, []
     for name in inc:
         path = os.path.join(os.path.dirname(os.path.abspath(file)), name)
@@ -357,12 +360,12 @@ def _include(file: str, data: dict) -> tuple[dict, list[tuple[str, str]]]:
                 body = f.read().decode("utf-8", errors="replace")
             sub = tomllib.loads(body)
         except OSError as e:
-            raise _err(file, "sweep.include", name, f"cannot read {path} ({e.strerror})") from None
+            raise rule_error(file, "sweep.include", name, f"cannot read {path} ({e.strerror})") from None
         except tomllib.TOMLDecodeError as e:
-            raise _err(file, "sweep.include", name, f"not valid TOML: {e}") from None
+            raise rule_error(file, "sweep.include", name, f"not valid TOML: {e}") from None
         extra = [k for k in sub if k != "params"]
         if extra:
-            raise _err(file, "sweep.include", name, f"an included file holds only [params]; found [{extra[0]}]")
+            raise rule_error(file, "sweep.include", name, f"an included file holds only [params]; found [{extra[0]}]")
         merged.update(sub.get("params", {}))
         texts.append((name, body))
     if inc:
@@ -379,43 +382,43 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
     _check_keys(file, "sweep", sw, SWEEP_KEYS)
     name = sw.get("name", "sweep")
     if not isinstance(name, str) or not re.fullmatch(r"[\w.-]+", name):
-        raise _err(file, "sweep.name", name, "letters, digits, '_', '-', '.'")
+        raise rule_error(file, "sweep.name", name, "letters, digits, '_', '-', '.'")
     scen = sw.get("scenario", "s1")
     if scen not in scenarios:
-        raise _err(file, "sweep.scenario", scen, f"allowed: {', '.join(scenarios)}{_did_you_mean(str(scen), scenarios)}")
-    seed = _number(file, "sweep.seed", sw.get("seed", 0), integer=True)
+        raise rule_error(file, "sweep.scenario", scen, f"allowed: {', '.join(scenarios)}{did_you_mean(str(scen), scenarios)}")
+    seed = check_number(file, "sweep.seed", sw.get("seed", 0), integer=True)
     if seed < 0:
-        raise _err(file, "sweep.seed", seed, "must be >= 0")
+        raise rule_error(file, "sweep.seed", seed, "must be >= 0")
     chunk = sw.get("chunk_size")
     if chunk is not None:
-        chunk = _number(file, "sweep.chunk_size", chunk, positive=True, integer=True)
-    budget = _number(file, "sweep.memory_budget_mb", sw.get("memory_budget_mb", 1024), positive=True)
+        chunk = check_number(file, "sweep.chunk_size", chunk, positive=True, integer=True)
+    budget = check_number(file, "sweep.memory_budget_mb", sw.get("memory_budget_mb", 1024), positive=True)
 
     cfg = data.get("config", {})
     _check_keys(file, "config", cfg, CONFIG_KEYS)
     for k, v in cfg.items():
         key = f"config.{k}"
         if k in allowed_config and v not in allowed_config[k]:
-            raise _err(file, key, v, f"allowed: {', '.join(map(str, allowed_config[k]))}{_did_you_mean(str(v), allowed_config[k])}")
+            raise rule_error(file, key, v, f"allowed: {', '.join(map(str, allowed_config[k]))}{did_you_mean(str(v), allowed_config[k])}")
         if k in ("dt", "horizon"):
-            _number(file, key, v, positive=True)
+            check_number(file, key, v, positive=True)
         if k == "save_every" and v is not None:
-            _number(file, key, v, positive=True, integer=True)
+            check_number(file, key, v, positive=True, integer=True)
         if k in ("force_feedback", "channel", "sensors", "plant_errors", "saturation") and not isinstance(v, bool):
-            raise _err(file, key, v, "true or false")
+            raise rule_error(file, key, v, "true or false")
         if k == "max_delay":
-            _number(file, key, v)
+            check_number(file, key, v)
             if v < 0:
-                raise _err(file, key, v, "must be >= 0 [s]")
+                raise rule_error(file, key, v, "must be >= 0 [s]")
     if "dt" in cfg and "horizon" in cfg:
         n = cfg["horizon"] / cfg["dt"]
         if abs(n - round(n)) > 1e-6 * max(1.0, n):
-            raise _err(file, "config.horizon", cfg["horizon"], f"must be a whole multiple of config.dt = {cfg['dt']}")
+            raise rule_error(file, "config.horizon", cfg["horizon"], f"must be a whole multiple of config.dt = {cfg['dt']}")
 
     params = []
     ptab = data.get("params", {})
     if not isinstance(ptab, dict):
-        raise _err(file, "params", ptab, "expected a table of 'leaf.path' = value")
+        raise rule_error(file, "params", ptab, "expected a table of 'leaf.path' = value")
     for k, v in ptab.items():
         key = f"params.{k}"
         leaf, index = parse_path(file, key, k, leaf_shapes)
@@ -425,38 +428,38 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
 
     axes_raw = data.get("axes", [])
     if not isinstance(axes_raw, list):
-        raise _err(file, "axes", axes_raw, "use [[axes]] tables")
+        raise rule_error(file, "axes", axes_raw, "use [[axes]] tables")
     axes, groups = [], {}
     for i, ax in enumerate(axes_raw):
         key = f"axes[{i}]"
         _check_keys(file, key, ax, AXIS_KEYS)
         if "path" not in ax:
-            raise _err(file, f"{key}.path", None, "every axis needs a path")
+            raise rule_error(file, f"{key}.path", None, "every axis needs a path")
         static = isinstance(ax["path"], str) and ax["path"].startswith("config.")
         if static:
             leaf, index = ax["path"], ()
             ck = ax["path"][len("config."):]
             if ck not in CONFIG_KEYS or ck == "save_every":
                 allowed_static = [k for k in CONFIG_KEYS if k != "save_every"]
-                raise _err(file, f"{key}.path", ax["path"],
-                           f"a static axis is one of config.{{{', '.join(allowed_static)}}}{_did_you_mean(ck, allowed_static)}")
+                raise rule_error(file, f"{key}.path", ax["path"],
+                           f"a static axis is one of config.{{{', '.join(allowed_static)}}}{did_you_mean(ck, allowed_static)}")
         else:
             leaf, index = parse_path(file, f"{key}.path", ax["path"], leaf_shapes)
         aname = ax.get("name", ax["path"])
         group = ax.get("group", aname)
         for nk, nv in (("name", aname), ("group", group)):
             if not isinstance(nv, str) or not re.fullmatch(r"[\w.\[\],-]+", nv):
-                raise _err(file, f"{key}.{nk}", nv, "letters, digits and '_.-[],'")
+                raise rule_error(file, f"{key}.{nk}", nv, "letters, digits and '_.-[],'")
         if any(a.name == aname for a in axes):
-            raise _err(file, f"{key}.name", aname, "axis names must be unique")
+            raise rule_error(file, f"{key}.name", aname, "axis names must be unique")
         if static:
             kind, vals, log = "values", _static_values(file, key, ax, ck, allowed_config), False
         else:
             kind, vals, log = _axis_values(file, key, ax, leaf, seed, i)
         if any(a.group == group and a.static != static for a in axes):
-            raise _err(file, f"{key}.group", group, "a group cannot zip static (config.*) and array axes")
+            raise rule_error(file, f"{key}.group", group, "a group cannot zip static (config.*) and array axes")
         if group in groups and groups[group] != len(vals):
-            raise _err(file, f"{key}.group", group,
+            raise rule_error(file, f"{key}.group", group,
                        f"zipped axes of one group need equal lengths ({groups[group]} vs {len(vals)})")
         groups.setdefault(group, len(vals))
         axes.append(Axis(ax["path"], leaf, index, aname, group, kind, vals, log, static))
@@ -465,31 +468,31 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
     _check_keys(file, "metrics", met, ("keep",))
     keep = met.get("keep", list(metric_names))
     if not isinstance(keep, list) or not keep:
-        raise _err(file, "metrics.keep", keep, "a non-empty list of metric names")
+        raise rule_error(file, "metrics.keep", keep, "a non-empty list of metric names")
     for m in keep:
         if m not in metric_names:
-            raise _err(file, "metrics.keep", m, f"unknown metric{_did_you_mean(str(m), metric_names)}")
+            raise rule_error(file, "metrics.keep", m, f"unknown metric{did_you_mean(str(m), metric_names)}")
 
     region = None
     if "region" in data:
         rg = data["region"]
         _check_keys(file, "region", rg, REGION_KEYS)
-        t_max = _number(file, "region.t_max_s", rg.get("t_max_s"), positive=True)
+        t_max = check_number(file, "region.t_max_s", rg.get("t_max_s"), positive=True)
         em = rg.get("err_metric", "eps_ss_mm")
         if em not in metric_names:
-            raise _err(file, "region.err_metric", em, f"unknown metric{_did_you_mean(str(em), metric_names)}")
-        region = Region(float(t_max), em, float(_number(file, "region.err_max", rg.get("err_max"), positive=True)))
+            raise rule_error(file, "region.err_metric", em, f"unknown metric{did_you_mean(str(em), metric_names)}")
+        region = Region(float(t_max), em, float(check_number(file, "region.err_max", rg.get("err_max"), positive=True)))
 
     plot = data.get("plot", {})
     _check_keys(file, "plot", plot, PLOT_KEYS)
     for k in ("x", "y"):
         if k in plot and plot[k] not in groups:
-            raise _err(file, f"plot.{k}", plot[k], f"must name a swept dimension: {', '.join(groups) or '(none)'}")
+            raise rule_error(file, f"plot.{k}", plot[k], f"must name a swept dimension: {', '.join(groups) or '(none)'}")
     if "reduce" in plot and plot["reduce"] not in REDUCERS:
-        raise _err(file, "plot.reduce", plot["reduce"], f"allowed: {', '.join(REDUCERS)}")
+        raise rule_error(file, "plot.reduce", plot["reduce"], f"allowed: {', '.join(REDUCERS)}")
     for m in plot.get("metrics", []):
         if m not in metric_names:
-            raise _err(file, "plot.metrics", m, f"unknown metric{_did_you_mean(str(m), metric_names)}")
+            raise rule_error(file, "plot.metrics", m, f"unknown metric{did_you_mean(str(m), metric_names)}")
 
     extra = {k: data[k] for k in ("tune", "robustness") if k in data}
     # static (config.*) groups first, so that each compiled combination is one contiguous block

@@ -33,7 +33,7 @@ import re
 import numpy as np
 
 from smojax import sweep as sweepmod
-from smojax.config import _did_you_mean, _err, _number
+from smojax.config import check_number, did_you_mean, rule_error
 from smojax.params import CONTROLLERS
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
@@ -61,36 +61,36 @@ def load(path: str) -> Study:
         """Check [robustness] and turn the file into its sweep: n samples per axis, controllers as a static axis."""
         rb = data.get("robustness")
         if not isinstance(rb, dict):
-            raise _err(file, "robustness", rb, "a robustness file needs a [robustness] table (see sweeps/robustness_paper.toml)")
+            raise rule_error(file, "robustness", rb, "a robustness file needs a [robustness] table (see sweeps/robustness_paper.toml)")
         for k in rb:
             if k not in ROBUSTNESS_KEYS:
-                raise _err(file, f"robustness.{k}", rb[k], f"unknown key{_did_you_mean(k, ROBUSTNESS_KEYS)}; allowed: {', '.join(ROBUSTNESS_KEYS)}")
-        n = int(_number(file, "robustness.n", rb.get("n", 10000), positive=True, integer=True))
-        found["worst"] = int(_number(file, "robustness.worst", rb.get("worst", 10), positive=True, integer=True))
-        found["bins"] = int(_number(file, "robustness.bins", rb.get("bins", 5), positive=True, integer=True))
+                raise rule_error(file, f"robustness.{k}", rb[k], f"unknown key{did_you_mean(k, ROBUSTNESS_KEYS)}; allowed: {', '.join(ROBUSTNESS_KEYS)}")
+        n = int(check_number(file, "robustness.n", rb.get("n", 10000), positive=True, integer=True))
+        found["worst"] = int(check_number(file, "robustness.worst", rb.get("worst", 10), positive=True, integer=True))
+        found["bins"] = int(check_number(file, "robustness.bins", rb.get("bins", 5), positive=True, integer=True))
         ctrls = rb.get("controllers", [data.get("config", {}).get("controller", "smobc_task")])
         if not isinstance(ctrls, list) or not ctrls:
-            raise _err(file, "robustness.controllers", ctrls, "a non-empty list of controller names")
+            raise rule_error(file, "robustness.controllers", ctrls, "a non-empty list of controller names")
         for c in ctrls:
             if c not in CONTROLLERS:
-                raise _err(file, "robustness.controllers", c, f"allowed: {', '.join(CONTROLLERS)}{_did_you_mean(str(c), CONTROLLERS)}")
+                raise rule_error(file, "robustness.controllers", c, f"allowed: {', '.join(CONTROLLERS)}{did_you_mean(str(c), CONTROLLERS)}")
         if len(set(ctrls)) != len(ctrls):
-            raise _err(file, "robustness.controllers", ctrls, "names must be unique")
+            raise rule_error(file, "robustness.controllers", ctrls, "names must be unique")
         if "region" not in data:
-            raise _err(file, "region", None, "a robustness file needs [region] (t_max_s, err_metric, err_max): the success criterion")
+            raise rule_error(file, "region", None, "a robustness file needs [region] (t_max_s, err_metric, err_max): the success criterion")
         axes = data.get("axes", [])
         if not isinstance(axes, list) or not axes:
-            raise _err(file, "axes", axes, "at least one random [[axes]] table: the sampled factors")
+            raise rule_error(file, "axes", axes, "at least one random [[axes]] table: the sampled factors")
         groups = set()
         for i, ax in enumerate(axes):
             if not isinstance(ax, dict) or "random" not in ax:
-                raise _err(file, f"axes[{i}]", ax.get("path") if isinstance(ax, dict) else ax,
+                raise rule_error(file, f"axes[{i}]", ax.get("path") if isinstance(ax, dict) else ax,
                            "every axis of a robustness file is random (a sampled factor)")
             if "config.controller" == ax.get("path"):
-                raise _err(file, f"axes[{i}].path", ax["path"], "list controllers in robustness.controllers")
+                raise rule_error(file, f"axes[{i}].path", ax["path"], "list controllers in robustness.controllers")
             groups.add(ax.get("group", ax.get("name", ax.get("path"))))
         if len(groups) != 1:
-            raise _err(file, "axes", sorted(map(str, groups)), "all sampled factors share one group (one sample dimension)")
+            raise rule_error(file, "axes", sorted(map(str, groups)), "all sampled factors share one group (one sample dimension)")
         for ax in axes:
             if isinstance(ax.get("random"), dict):
                 ax["random"]["n"] = n

@@ -46,7 +46,7 @@ import numpy as np
 
 from smojax import sweep as sweepmod
 from smojax import tune
-from smojax.config import ConfigError, _did_you_mean, _err, _number, parse_path
+from smojax.config import ConfigError, check_number, did_you_mean, parse_path, rule_error
 from smojax.simulate import simulate
 from smojax.tune import DIFFERENTIABLE, MODES, RISKS, Trainable
 
@@ -92,13 +92,13 @@ def parse_tune(file: str, tab, leaf_shapes: dict, swept: set, seed: int) -> Tune
     import optax
 
     if not isinstance(tab, dict):
-        raise _err(file, "tune", tab, "expected a table")
+        raise rule_error(file, "tune", tab, "expected a table")
     for k in tab:
         if k not in TUNE_KEYS:
-            raise _err(file, f"tune.{k}", tab[k], f"unknown key{_did_you_mean(k, TUNE_KEYS)}; allowed: {', '.join(TUNE_KEYS)}")
+            raise rule_error(file, f"tune.{k}", tab[k], f"unknown key{did_you_mean(k, TUNE_KEYS)}; allowed: {', '.join(TUNE_KEYS)}")
 
     def num(k, default, **kw):
-        return _number(file, f"tune.{k}", tab.get(k, default), **kw)
+        return check_number(file, f"tune.{k}", tab.get(k, default), **kw)
 
     kw = dict(
         steps=int(num("steps", 25, positive=True, integer=True)),
@@ -112,83 +112,83 @@ def parse_tune(file: str, tab, leaf_shapes: dict, swept: set, seed: int) -> Tune
         random_spread=float(num("random_spread", 0.5, positive=True)),
     )
     if kw["spread"] < 0:
-        raise _err(file, "tune.spread", kw["spread"], "must be >= 0")
+        raise rule_error(file, "tune.spread", kw["spread"], "must be >= 0")
     if kw["cvar_alpha"] > 1:
-        raise _err(file, "tune.cvar_alpha", kw["cvar_alpha"], "must lie in (0, 1]")
+        raise rule_error(file, "tune.cvar_alpha", kw["cvar_alpha"], "must lie in (0, 1]")
     if kw["q_max"] < 3 or kw["q_max"] % 2 == 0:
-        raise _err(file, "tune.q_max", kw["q_max"], "an odd integer >= 3")
+        raise rule_error(file, "tune.q_max", kw["q_max"], "an odd integer >= 3")
     opt = tab.get("optimizer", "adam")
     if not isinstance(opt, str) or opt.startswith("_") or not callable(getattr(optax, opt, None)):
-        raise _err(file, "tune.optimizer", opt, "an optax optimiser name such as adam, adamw, sgd, lion")
+        raise rule_error(file, "tune.optimizer", opt, "an optax optimiser name such as adam, adamw, sgd, lion")
     for k, allowed in (("mode", MODES), ("risk", RISKS), ("schedule", ("constant", "cosine"))):
         v = tab.get(k, allowed[0])
         if v not in allowed:
-            raise _err(file, f"tune.{k}", v, f"allowed: {', '.join(allowed)}{_did_you_mean(str(v), allowed)}")
+            raise rule_error(file, f"tune.{k}", v, f"allowed: {', '.join(allowed)}{did_you_mean(str(v), allowed)}")
         kw[k] = v
     for k in ("round_exponents", "random_search"):
         v = tab.get(k, True)
         if not isinstance(v, bool):
-            raise _err(file, f"tune.{k}", v, "true or false")
+            raise rule_error(file, f"tune.{k}", v, "true or false")
         kw[k] = v
 
     objective = tab.get("objective")
     if not isinstance(objective, dict) or not objective:
-        raise _err(file, "tune.objective", objective, "a table of differentiable metric = weight, e.g. t_out_smooth_s = 1.0")
+        raise rule_error(file, "tune.objective", objective, "a table of differentiable metric = weight, e.g. t_out_smooth_s = 1.0")
     for m, w in objective.items():
         if m not in DIFFERENTIABLE:
-            raise _err(file, f"tune.objective.{m}", w, f"not a differentiable metric{_did_you_mean(m, DIFFERENTIABLE)}; "
+            raise rule_error(file, f"tune.objective.{m}", w, f"not a differentiable metric{did_you_mean(m, DIFFERENTIABLE)}; "
                        f"allowed: {', '.join(DIFFERENTIABLE)}")
-        _number(file, f"tune.objective.{m}", w, positive=True)
+        check_number(file, f"tune.objective.{m}", w, positive=True)
     constraints = {}
     ctab = tab.get("constraints", {})
     if not isinstance(ctab, dict):
-        raise _err(file, "tune.constraints", ctab, "a table of metric = {max = ..., weight = ...}")
+        raise rule_error(file, "tune.constraints", ctab, "a table of metric = {max = ..., weight = ...}")
     for m, c in ctab.items():
         key = f"tune.constraints.{m}"
         if m not in DIFFERENTIABLE:
-            raise _err(file, key, c, f"not a differentiable metric{_did_you_mean(m, DIFFERENTIABLE)}")
+            raise rule_error(file, key, c, f"not a differentiable metric{did_you_mean(m, DIFFERENTIABLE)}")
         if not isinstance(c, dict) or set(c) - {"max", "weight"} or "max" not in c:
-            raise _err(file, key, c, "{max = limit, weight = w} (weight defaults to 10)")
-        constraints[m] = (float(_number(file, f"{key}.max", c["max"], positive=True)),
-                          float(_number(file, f"{key}.weight", c.get("weight", 10.0), positive=True)))
+            raise rule_error(file, key, c, "{max = limit, weight = w} (weight defaults to 10)")
+        constraints[m] = (float(check_number(file, f"{key}.max", c["max"], positive=True)),
+                          float(check_number(file, f"{key}.weight", c.get("weight", 10.0), positive=True)))
 
     raw = tab.get("trainable")
     if not isinstance(raw, list) or not raw:
-        raise _err(file, "tune.trainable", raw, "one or more [[tune.trainable]] tables with a path")
+        raise rule_error(file, "tune.trainable", raw, "one or more [[tune.trainable]] tables with a path")
     trainables = []
     for i, t in enumerate(raw):
         key = f"tune.trainable[{i}]"
         if not isinstance(t, dict):
-            raise _err(file, key, t, "a table with path (and transform, lo, hi)")
+            raise rule_error(file, key, t, "a table with path (and transform, lo, hi)")
         for k in t:
             if k not in TRAINABLE_KEYS:
-                raise _err(file, f"{key}.{k}", t[k], f"unknown key{_did_you_mean(k, TRAINABLE_KEYS)}; allowed: {', '.join(TRAINABLE_KEYS)}")
+                raise rule_error(file, f"{key}.{k}", t[k], f"unknown key{did_you_mean(k, TRAINABLE_KEYS)}; allowed: {', '.join(TRAINABLE_KEYS)}")
         if "path" not in t:
-            raise _err(file, f"{key}.path", None, "every trainable needs a path")
+            raise rule_error(file, f"{key}.path", None, "every trainable needs a path")
         leaf, index = parse_path(file, f"{key}.path", t["path"], leaf_shapes)
         if leaf in swept:
-            raise _err(file, f"{key}.path", t["path"], "is also a swept axis; a leaf is either trained or sampled")
+            raise rule_error(file, f"{key}.path", t["path"], "is also a swept axis; a leaf is either trained or sampled")
         if leaf in sweepmod.VIRTUAL_LEAVES or leaf.split(".")[0] not in ("smo", "kobs", "joint", "task", "nac", "afc", "pd"):
-            raise _err(file, f"{key}.path", t["path"], "trainable leaves are controller/observer gains: smo.*, kobs.*, joint.*, task.*, nac.*, afc.*, pd.*")
+            raise rule_error(file, f"{key}.path", t["path"], "trainable leaves are controller/observer gains: smo.*, kobs.*, joint.*, task.*, nac.*, afc.*, pd.*")
         is_exp = leaf in _EXPONENTS
         transform = t.get("transform", "sigmoid" if is_exp else "log")
         if transform not in tune.TRANSFORMS:
-            raise _err(file, f"{key}.transform", transform, f"allowed: {', '.join(tune.TRANSFORMS)}")
-        lo = float(_number(file, f"{key}.lo", t.get("lo", 0.05 if is_exp else 0.0)))
-        hi = float(_number(file, f"{key}.hi", t.get("hi", 0.95 if is_exp else 1.0)))
+            raise rule_error(file, f"{key}.transform", transform, f"allowed: {', '.join(tune.TRANSFORMS)}")
+        lo = float(check_number(file, f"{key}.lo", t.get("lo", 0.05 if is_exp else 0.0)))
+        hi = float(check_number(file, f"{key}.hi", t.get("hi", 0.95 if is_exp else 1.0)))
         if transform == "sigmoid" and not lo < hi:
-            raise _err(file, f"{key}.hi", hi, f"must be > lo = {lo}")
+            raise rule_error(file, f"{key}.hi", hi, f"must be > lo = {lo}")
         if is_exp and transform == "sigmoid" and not (0 < lo and hi < 1):
-            raise _err(file, f"{key}.lo", [lo, hi], "an exponent's bounds lie in (0, 1)")
+            raise rule_error(file, f"{key}.lo", [lo, hi], "an exponent's bounds lie in (0, 1)")
         if is_exp and transform != "sigmoid":
-            raise _err(file, f"{key}.transform", transform, "exponents are tuned in (0, 1): use 'sigmoid'")
+            raise rule_error(file, f"{key}.transform", transform, "exponents are tuned in (0, 1): use 'sigmoid'")
         trainables.append(Trainable(leaf, index, transform, lo, hi))
 
     val = tab.get("validation", {})
     if not isinstance(val, dict) or set(val) - {"n", "seed"}:
-        raise _err(file, "tune.validation", val, "a table {n = samples, seed = seed}")
-    kw["validation_n"] = int(_number(file, "tune.validation.n", val.get("n", 16), positive=True, integer=True))
-    kw["validation_seed"] = int(_number(file, "tune.validation.seed", val.get("seed", kw["seed"] + 1), integer=True))
+        raise rule_error(file, "tune.validation", val, "a table {n = samples, seed = seed}")
+    kw["validation_n"] = int(check_number(file, "tune.validation.n", val.get("n", 16), positive=True, integer=True))
+    kw["validation_seed"] = int(check_number(file, "tune.validation.seed", val.get("seed", kw["seed"] + 1), integer=True))
     return TuneSpec(trainables=tuple(trainables), objective=dict(objective), constraints=constraints, **kw)
 
 
