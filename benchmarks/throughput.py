@@ -60,15 +60,15 @@ def _steps_for(batch: int, quick: bool) -> int:
 
 
 def check_reference():
-    """numpy reference == smojax (semi-implicit and Euler) over 200 steps."""
+    """numpy reference == smojax (each integrator) over 200 steps."""
     p, cfg = scenario("joint", horizon=0.2)
     P = ref.params_from(p)
     out = {}
-    for integ, semi in (("semi_implicit", True), ("euler", False)):
+    for integ, scheme in ref.SCHEMES.items():
         dt = DT[integ]
         _, c = scenario("joint", horizon=200 * dt, integrator=integ, dt=dt)
         q = np.asarray(simulate(p, c).final.q)
-        s = ref.run_numpy(P, ref.initial_state(p, 1), dt, 200, semi)
+        s = ref.run_numpy(P, ref.initial_state(p, 1), dt, 200, scheme)
         qn = np.array([[s[0][0], s[1][0]], [s[6][0], s[7][0]]])
         out[integ] = float(np.max(np.abs(q - qn)))
     return out
@@ -110,9 +110,8 @@ def bench_numpy(batch, dtype, integrator, quick):
     p, _ = scenario("joint")
     P = tuple(np.asarray(x, dtype=dtype) for x in ref.params_from(p))
     s = ref.initial_state(p, batch, dtype)
-    semi = integrator == "semi_implicit"
     t0 = time.perf_counter()
-    ref.run_numpy(P, s, dtype(DT[integrator]), n, semi)
+    ref.run_numpy(P, s, dtype(DT[integrator]), n, ref.SCHEMES[integrator])
     return dict(setting_steps_per_s=batch * n / (time.perf_counter() - t0), n_steps=n)
 
 
@@ -129,12 +128,12 @@ def bench_numba(batch, dtype, integrator, quick):
     p, _ = scenario("joint")
     P = tuple(np.asarray(x, dtype=dtype) for x in ref.params_from(p))
     S = np.stack(ref.initial_state(p, batch, dtype))
-    semi = integrator == "semi_implicit"
+    scheme = ref.SCHEMES[integrator]
     t0 = time.perf_counter()
-    _NUMBA(P, S.copy(), dtype(DT[integrator]), 2, semi)
+    _NUMBA(P, S.copy(), dtype(DT[integrator]), 2, scheme)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    _NUMBA(P, S.copy(), dtype(DT[integrator]), n, semi)
+    _NUMBA(P, S.copy(), dtype(DT[integrator]), n, scheme)
     return dict(setting_steps_per_s=batch * n / (time.perf_counter() - t0), compile_s=compile_s, n_steps=n)
 
 
@@ -188,16 +187,14 @@ def main():
                 row = {"dtype": dtype_name, "batch": B, "integrator": integ}
                 s = bench_smojax(B, dtype_name, integ, args.quick)
                 records.append({"impl": "smojax", **row, **s, "peak_rss_mb": _peak_mb()})
-                base = None
-                if integ != "rk4":
-                    nres = bench_numpy(B, dtype, integ, args.quick)
-                    base = nres["setting_steps_per_s"]
-                    records.append({"impl": "numpy", **row, **nres})
-                    nb = bench_numba(B, dtype, integ, args.quick)
-                    if nb:
-                        records.append({"impl": "numba", **row, **nb})
-                ratio = f"{s['setting_steps_per_s'] / base:6.2f}x numpy" if base else ""
-                nbs = f", numba {records[-1]['setting_steps_per_s']:.3g}" if integ != "rk4" and records[-1]["impl"] == "numba" else ""
+                nres = bench_numpy(B, dtype, integ, args.quick)
+                base = nres["setting_steps_per_s"]
+                records.append({"impl": "numpy", **row, **nres})
+                nb = bench_numba(B, dtype, integ, args.quick)
+                if nb:
+                    records.append({"impl": "numba", **row, **nb})
+                ratio = f"{s['setting_steps_per_s'] / base:6.2f}x numpy"
+                nbs = f", numba {nb['setting_steps_per_s']:.3g}" if nb else ""
                 print(f"{dtype_name} {integ:13s} B={B:5d}: smojax {s['setting_steps_per_s']:.3g} setting-steps/s "
                       f"({ratio}{nbs}), compile {s['compile_s']:.1f} s, "
                       f"{s['flops_per_step']:.0f} flops and {s['transcendentals_per_step']:.0f} transcendentals per setting-step",

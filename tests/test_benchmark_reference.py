@@ -1,0 +1,59 @@
+"""The benchmarks compare smojax with hand-written versions of the same step; those must
+stay the same mathematics, or the timings compare different work."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+
+import _reference as ref  # noqa: E402
+import ceiling  # noqa: E402
+import throughput  # noqa: E402
+
+from smojax import scenario  # noqa: E402
+
+
+def test_numpy_reference_matches_smojax_for_each_integrator():
+    err = throughput.check_reference()
+    assert set(err) == {"semi_implicit", "euler", "rk4"}
+    assert all(v < 1e-12 for v in err.values()), err
+
+
+@pytest.mark.parametrize("scheme", sorted(ref.SCHEMES.values()))
+def test_reference_traced_with_jax_numpy_equals_numpy(scheme):
+    import jax
+    import jax.numpy as jnp
+
+    p, _ = scenario("joint")
+    P = ref.params_from(p)
+    s0 = ref.initial_state(p, 3)
+    want = ref.run_numpy(P, s0, 1e-4, 50, scheme)
+    m = ceiling._jax_reference(pow_explog=False)
+    with jax.numpy_dtype_promotion("standard"):  # the hand-written step multiplies by booleans
+        Pj = tuple(jnp.asarray(x) for x in P)
+        one = jax.jit(lambda t, s: m.step(t, 1e-4, scheme, Pj, s))
+        got = tuple(jnp.asarray(x) for x in s0)
+        for k in range(50):
+            got = one(k * 1e-4, got)
+    np.testing.assert_allclose(np.stack(got), np.stack(want), rtol=0, atol=1e-12)
+
+
+def test_carried_trig_and_explog_variant_is_the_same_step():
+    """``xla_scalar_tuned`` may reorder floating point, not change the mathematics."""
+    import jax
+    import jax.numpy as jnp
+
+    p, _ = scenario("joint")
+    P = tuple(jnp.asarray(x) for x in ref.params_from(p))
+    s = tuple(jnp.asarray(x) for x in ref.initial_state(p, 2))
+    m = ceiling._jax_reference(pow_explog=True)
+    qa1, qa2, wa1, wa2, da1, da2, qb1, qb2, wb1, wb2, db1, db2 = s
+    trig = (jnp.cos(qa1), jnp.sin(qa1), jnp.cos(qa2), jnp.sin(qa2))
+    with jax.numpy_dtype_promotion("standard"):
+        got = m._robot(0.0, 1e-3, True, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2, trig)
+    want = ref._robot(0.0, 1e-3, True, tuple(np.asarray(x) for x in P), 0, *[np.asarray(x) for x in
+                      (qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2)])
+    np.testing.assert_allclose(np.stack(got), np.stack(want), rtol=1e-13, atol=1e-15)
