@@ -1,0 +1,170 @@
+"""How fast can XLA on this CPU run the step at all? The engine against its own mathematics
+written out in scalar components, in several data layouts.
+
+Usage::
+
+    python benchmarks/ceiling.py [--steps N] [--json FILE]
+
+Same workload as ``benchmarks/throughput.py`` (Section 4.1's closed loop, joint-space
+passive SMOBC, semi-implicit scheme at dt = 1 ms), at B = 64 and 8192, float64 and float32.
+Compared in one process:
+
+* ``engine``: ``simulate_batch`` (pair arrays ``(robot, joint)`` per setting, one outer
+  ``vmap``; metrics and status included);
+* ``xla_scalar``: the hand-written step of ``benchmarks/_reference.py`` (scalar components,
+  no metrics) traced with ``jax.numpy`` instead of NumPy and run in one ``jit(scan)``, in
+  three layouts of each component: ``(B,)`` per robot (struct of arrays), ``(B, 2)`` (the
+  robot axis minor, which is what an outer ``vmap`` over settings of per-robot components
+  gives), ``(2, B)`` (robot axis major);
+* ``xla_scalar_tuned``: the ``(B,)`` layout with ``|x|^a`` as ``exp(a log|x|)`` and the
+  joint angles' sines and cosines carried from the previous step (so XLA evaluates each
+  once instead of once per consuming fusion);
+* ``numpy``: the same hand-written step on NumPy arrays (single-threaded).
+
+Also printed: XLA's op statistics of the optimised step (fusions, batched dots,
+reductions, and the number of sine/cosine/power ops after fusion, i.e. with XLA's
+duplication into consumer fusions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import re
+import sys
+import time
+import types
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+import _reference as ref  # noqa: E402
+
+from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
+from smojax.simulate import _compiled  # noqa: E402
+
+DT = 1e-3
+
+
+def _jax_reference(pow_explog: bool) -> types.ModuleType:
+    """``_reference`` re-executed with ``np`` bound to ``jax.numpy``."""
+    with open(ref.__file__) as f:
+        src = f.read()
+    mod = types.ModuleType("_reference_jax")
+    exec(compile(src, ref.__file__, "exec"), mod.__dict__)
+    mod.np = jnp
+    if pow_explog:
+        mod._pow = lambda x, a: jnp.where(x > 0, jnp.exp(a * jnp.log(jnp.where(x > 0, x, 1.0))), 0.0)
+    return mod
+
+
+def _hlo_stats(compiled) -> dict:
+    txt = compiled.as_text()
+    ops = collections.Counter(re.findall(r"= \S+ ([a-z][\w-]*)\(", txt))
+    return {"fusions": ops["fusion"], "dots": ops["dot"], "reduces": ops["reduce"],
+            "concatenates": ops["concatenate"], "sin_cos_ops": ops["sine"] + ops["cosine"],
+            "power_ops": ops["power"]}
+
+
+def _best(f, args, reps=3) -> float:
+    jax.block_until_ready(f(*args))
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_engine(B, dtype, n):
+    p, cfg = scenario("joint", horizon=n * DT, dt=DT, integrator="semi_implicit", dtype=dtype,
+                      plant_errors=False, saturation=False)
+    bp = broadcast_params(p, B)
+    w = _best(lambda q: simulate_batch(q, cfg), (bp,))
+    return B * n / w, _hlo_stats(_compiled(cfg, True).lower(bp).compile())
+
+
+def bench_xla_scalar(B, dtype, n, layout, tuned=False):
+    m = _jax_reference(pow_explog=tuned)
+    p, _ = scenario("joint")
+    P = [np.asarray(x, dtype) for x in ref.params_from(p)]
+    s = [np.asarray(x, dtype) for x in ref.initial_state(p, B, dtype)]
+    if layout == "B":
+        P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in P)
+        S = tuple(jnp.asarray(x) for x in s)
+    elif layout == "B2":
+        P = tuple(jnp.broadcast_to(jnp.asarray(x)[None, :], (B, 2)) for x in P)
+        S = tuple(jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 1) for i in range(6))
+    else:
+        P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in P)
+        S = tuple(jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 0) for i in range(6))
+    trig = lambda a, b: (jnp.cos(a), jnp.sin(a), jnp.cos(b), jnp.sin(b))  # noqa: E731
+
+    def run(S, P):
+        def body(c, k):
+            t = k * DT
+            if layout == "B":
+                st, ta, tb = c if tuned else (c, None, None)
+                qa1, qa2, wa1, wa2, dla1, dla2, qb1, qb2, wb1, wb2, dlb1, dlb2 = st
+                a = m._robot(t, DT, True, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, dla1, dla2, ta)
+                b = m._robot(t, DT, True, P, 1, qb1, qb2, wb1, wb2, qa1, qa2, wa1, wa2, dlb1, dlb2, tb)
+                new = a + b
+                return ((new, trig(new[0], new[1]), trig(new[6], new[7])) if tuned else new), None
+            o = (lambda x: x[:, ::-1]) if layout == "B2" else (lambda x: x[::-1])
+            q1, q2, w1, w2, d1, d2 = c
+            return m._robot(t, DT, True, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2), None
+
+        c0 = (S, trig(S[0], S[1]), trig(S[6], S[7])) if (tuned and layout == "B") else S
+        return jax.lax.scan(body, c0, jnp.arange(n, dtype=dtype))[0]
+
+    f = jax.jit(run)
+    w = _best(f, (S, P))
+    return B * n / w, _hlo_stats(f.lower(S, P).compile())
+
+
+def bench_numpy(B, dtype, n):
+    p, _ = scenario("joint")
+    P = tuple(np.asarray(x, dtype=dtype) for x in ref.params_from(p))
+    s = ref.initial_state(p, B, dtype)
+    n = max(20, n // 10)
+    t0 = time.perf_counter()
+    ref.run_numpy(P, s, dtype(DT), n, ref.SCHEMES["semi_implicit"])
+    return B * n / (time.perf_counter() - t0)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=300, help="steps per timed run (default 300)")
+    ap.add_argument("--json", help="write the records to this file")
+    args = ap.parse_args()
+    print(f"device: {jax.devices()[0].platform} x{len(jax.devices())}, cores: {os.cpu_count()}")
+    records = []
+    for dtype_name in ("float64", "float32"):
+        dtype = np.dtype(dtype_name).type
+        for B in (64, 8192):
+            base = bench_numpy(B, dtype, args.steps)
+            rows = [("numpy", base, {})]
+            rows.append(("engine",) + bench_engine(B, dtype_name, args.steps))
+            for layout in ("B", "B2", "2B"):
+                rows.append((f"xla_scalar[{layout}]",) + bench_xla_scalar(B, dtype, args.steps, layout))
+            rows.append(("xla_scalar_tuned[B]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True))
+            for impl, rate, stats in rows:
+                records.append({"impl": impl, "dtype": dtype_name, "batch": B, "integrator": "semi_implicit",
+                                "setting_steps_per_s": rate, "ratio_to_numpy": rate / base, **stats})
+                st = ", ".join(f"{k} {v}" for k, v in stats.items())
+                print(f"{dtype_name} B={B:5d} {impl:20s} {rate:9.3g} setting-steps/s  {rate / base:5.2f}x numpy  {st}",
+                      flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(records, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""Where does one engine step spend its time? XLA kernels, attributed to smojax functions.
+
+Usage::
+
+    python benchmarks/profile_step.py [--batch B] [--steps N] [--scenario joint|s1] [--top K]
+
+Runs the lean joint (or S1) configuration of ``benchmarks/throughput.py`` under
+``jax.profiler`` (a Perfetto trace in a temporary folder), sums the duration of each XLA
+kernel (fusion, dot, copy, ...) over the run, and attributes each fusion's time to the
+innermost smojax function of the operations it contains (in proportion to their count).
+Kernels run concurrently on the available cores, so the per-kernel sums add up to more
+than the wall time. Also prints the compiled step's op statistics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import os
+import re
+import tempfile
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
+from smojax.simulate import _compiled  # noqa: E402
+
+
+def _section(txt: str, name: str) -> str:
+    key = "\n" + name + "\n"
+    return txt.split(key, 1)[1].split("\n\n", 1)[0] if key in txt else ""
+
+
+def _frames(txt: str):
+    """stack_frame_id -> list of (file, line, function), innermost first."""
+    files = {int(a): b.strip('"') for a, b in re.findall(r"^(\d+) (\".*\")$", _section(txt, "FileNames"), re.M)}
+    funcs = {int(a): b.strip('"') for a, b in re.findall(r"^(\d+) (\".*\")$", _section(txt, "FunctionNames"), re.M)}
+    locs, frames = {}, {}
+    for a, b in re.findall(r"^(\d+) \{(.*)\}$", _section(txt, "FileLocations"), re.M):
+        d = dict(kv.split("=") for kv in b.split())
+        locs[int(a)] = (files.get(int(d.get("file_name_id", 0)), "?"), funcs.get(int(d.get("function_name_id", 0)), "?"))
+    for a, b in re.findall(r"^(\d+) \{(.*)\}$", _section(txt, "StackFrames"), re.M):
+        d = dict(kv.split("=") for kv in b.split())
+        frames[int(a)] = (int(d["file_location_id"]), int(d.get("parent_frame_id", 0)))
+
+    def chain(fid):
+        out = []
+        while fid in frames:
+            loc, parent = frames[fid]
+            out.append(locs.get(loc, ("?", "?")))
+            if parent == fid or parent == 0:
+                break
+            fid = parent
+        return out
+
+    return chain
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=8192)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--scenario", default="joint", choices=["joint", "s1"])
+    ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    ap.add_argument("--top", type=int, default=20)
+    args = ap.parse_args()
+    p, cfg = scenario(args.scenario, horizon=args.steps * 1e-3, dt=1e-3, dtype=args.dtype,
+                      plant_errors=False, saturation=False)
+    bp = broadcast_params(p, args.batch)
+    jax.block_until_ready(simulate_batch(bp, cfg))
+    t0 = time.perf_counter()
+    jax.block_until_ready(simulate_batch(bp, cfg))
+    wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        with jax.profiler.trace(tmp, create_perfetto_trace=True):
+            jax.block_until_ready(simulate_batch(bp, cfg))
+        trace = json.load(gzip.open(glob.glob(os.path.join(tmp, "**", "*.json.gz"), recursive=True)[0]))
+    kernel_us = collections.Counter()
+    for e in trace["traceEvents"]:
+        if e.get("ph") == "X" and not e["name"].startswith(("$", "ThunkExecutor")):
+            kernel_us[e["name"]] += e["dur"]
+    txt = _compiled(cfg, True).lower(bp).compile().as_text()
+    calls = dict(re.findall(r"^\s*%(\S+) = .*? calls=(%[\w.]+)", txt, re.M))
+    chain = _frames(txt)
+    by_fn = collections.Counter()
+    for name, us in kernel_us.items():
+        body = ""
+        if name in calls:
+            m = re.search(r"^" + re.escape(calls[name]) + r" .*?^}", txt, re.M | re.S)
+            body = m.group(0) if m else ""
+        owners = collections.Counter()
+        for fid in re.findall(r"stack_frame_id=(\d+)", body):
+            for file, fn in chain(int(fid)):
+                if "smojax" in file:
+                    owners[f"{file.split('smojax' + os.sep)[-1]}:{fn}"] += 1
+                    break
+        if not owners:
+            by_fn[f"({name.split('.')[0]})"] += us
+        for k, v in owners.items():
+            by_fn[k] += us * v / sum(owners.values())
+    total = sum(kernel_us.values())
+    per_step = 1e3 * wall / args.steps
+    print(f"{args.scenario}, B = {args.batch}, {args.dtype}: {per_step:.3f} ms per step (wall, unprofiled), "
+          f"{args.batch * args.steps / wall:.3g} setting-steps/s; kernel time {total / 1e3 / args.steps:.3f} ms per step")
+    ops = collections.Counter(re.findall(r"= \S+ ([a-z][\w-]*)\(", txt))
+    print("compiled step: " + ", ".join(f"{k} {ops[k]}" for k in
+                                        ("fusion", "dot", "reduce", "concatenate", "copy", "sine", "cosine", "power")))
+    print(f"\ntop {args.top} kernels (share of kernel time):")
+    for k, v in kernel_us.most_common(args.top):
+        print(f"  {100 * v / total:5.1f} %  {k}")
+    print("\nby smojax function (share of kernel time):")
+    for k, v in by_fn.most_common(args.top):
+        print(f"  {100 * v / total:5.1f} %  {k}")
+
+
+if __name__ == "__main__":
+    main()
