@@ -89,21 +89,17 @@ def _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig):
     return aq1, aq2, ad1, ad2, i11, i12, i22, G1, G2, x1, x2
 
 
-def _robot(t, dt, semi, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig=None):
-    """One robot's semi-implicit (``semi``) or explicit Euler update."""
+def _semi_implicit(t, dt, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig=None):
+    """One robot's semi-implicit update (observer terms implicit with frozen gains)."""
     aq1, aq2, ad1, ad2, i11, i12, i22, G1, G2, x1, x2 = _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig)
-    if semi:
-        A11, A12 = 1.0 + dt * i11 * G1, dt * i12 * G2
-        A21, A22 = dt * i12 * G1, 1.0 + dt * i22 * G2
-        r1, r2 = x1 + dt * (aq1 - ad1), x2 + dt * (aq2 - ad2)
-        dA = A11 * A22 - A12 * A21
-        y1, y2 = (A22 * r1 - A12 * r2) / dA, (A11 * r2 - A21 * r1) / dA
-        nw1 = w1 + dt * (aq1 - (i11 * G1 * y1 + i12 * G2 * y2))
-        nw2 = w2 + dt * (aq2 - (i12 * G1 * y1 + i22 * G2 * y2))
-        return q1 + dt * nw1, q2 + dt * nw2, nw1, nw2, dl1 + dt * ad1, dl2 + dt * ad2
-    qdd1 = aq1 - (i11 * G1 * x1 + i12 * G2 * x2)
-    qdd2 = aq2 - (i12 * G1 * x1 + i22 * G2 * x2)
-    return q1 + dt * w1, q2 + dt * w2, w1 + dt * qdd1, w2 + dt * qdd2, dl1 + dt * ad1, dl2 + dt * ad2
+    A11, A12 = 1.0 + dt * i11 * G1, dt * i12 * G2
+    A21, A22 = dt * i12 * G1, 1.0 + dt * i22 * G2
+    r1, r2 = x1 + dt * (aq1 - ad1), x2 + dt * (aq2 - ad2)
+    dA = A11 * A22 - A12 * A21
+    y1, y2 = (A22 * r1 - A12 * r2) / dA, (A11 * r2 - A21 * r1) / dA
+    nw1 = w1 + dt * (aq1 - (i11 * G1 * y1 + i12 * G2 * y2))
+    nw2 = w2 + dt * (aq2 - (i12 * G1 * y1 + i22 * G2 * y2))
+    return q1 + dt * nw1, q2 + dt * nw2, nw1, nw2, dl1 + dt * ad1, dl2 + dt * ad2
 
 
 def _rate(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2):
@@ -140,10 +136,11 @@ def step(t, dt, scheme, P, s):
     ``s`` = (qa1, qa2, wa1, wa2, da1, da2, qb1, qb2, wb1, wb2, db1, db2)."""
     if scheme == 2:
         return _rk4_step(t, dt, P, s)
-    semi = scheme == 0
+    if scheme == 1:
+        return _axpy(s, _pair_rate(t, P, s), dt)
     qa1, qa2, wa1, wa2, dla1, dla2, qb1, qb2, wb1, wb2, dlb1, dlb2 = s
-    a = _robot(t, dt, semi, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, dla1, dla2)
-    b = _robot(t, dt, semi, P, 1, qb1, qb2, wb1, wb2, qa1, qa2, wa1, wa2, dlb1, dlb2)
+    a = _semi_implicit(t, dt, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, dla1, dla2)
+    b = _semi_implicit(t, dt, P, 1, qb1, qb2, wb1, wb2, qa1, qa2, wa1, wa2, dlb1, dlb2)
     return a + b
 
 
@@ -183,8 +180,8 @@ def numba_runner():
         import numba
     except ImportError:
         return None
-    g = dict(_robot.__globals__)
-    for name in ("_pow", "_phi", "_terms", "_robot", "_rate", "_pair_rate", "_axpy", "_rk4_step", "step"):
+    g = dict(step.__globals__)
+    for name in ("_pow", "_phi", "_terms", "_semi_implicit", "_rate", "_pair_rate", "_axpy", "_rk4_step", "step"):
         fn = globals()[name]
         g[name] = numba.njit(type(fn)(fn.__code__, g, name, fn.__defaults__))
     stepj = g["step"]

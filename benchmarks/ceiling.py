@@ -113,13 +113,13 @@ def bench_xla_scalar(B, dtype, n, layout, tuned=False):
             if layout == "B":
                 st, ta, tb = c if tuned else (c, None, None)
                 qa1, qa2, wa1, wa2, dla1, dla2, qb1, qb2, wb1, wb2, dlb1, dlb2 = st
-                a = m._robot(t, DT, True, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, dla1, dla2, ta)
-                b = m._robot(t, DT, True, P, 1, qb1, qb2, wb1, wb2, qa1, qa2, wa1, wa2, dlb1, dlb2, tb)
+                a = m._semi_implicit(t, DT, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, dla1, dla2, ta)
+                b = m._semi_implicit(t, DT, P, 1, qb1, qb2, wb1, wb2, qa1, qa2, wa1, wa2, dlb1, dlb2, tb)
                 new = a + b
                 return ((new, trig(new[0], new[1]), trig(new[6], new[7])) if tuned else new), None
             o = (lambda x: x[:, ::-1]) if layout == "B2" else (lambda x: x[::-1])
             q1, q2, w1, w2, d1, d2 = c
-            return m._robot(t, DT, True, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2), None
+            return m._semi_implicit(t, DT, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2), None
 
         c0 = (S, trig(S[0], S[1]), trig(S[6], S[7])) if (tuned and layout == "B") else S
         return jax.lax.scan(body, c0, jnp.arange(n, dtype=dtype))[0]

@@ -53,7 +53,7 @@ def test_carried_trig_and_explog_variant_is_the_same_step():
     qa1, qa2, wa1, wa2, da1, da2, qb1, qb2, wb1, wb2, db1, db2 = s
     trig = (jnp.cos(qa1), jnp.sin(qa1), jnp.cos(qa2), jnp.sin(qa2))
     with jax.numpy_dtype_promotion("standard"):
-        got = m._robot(0.0, 1e-3, True, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2, trig)
-    want = ref._robot(0.0, 1e-3, True, tuple(np.asarray(x) for x in P), 0, *[np.asarray(x) for x in
+        got = m._semi_implicit(0.0, 1e-3, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2, trig)
+    want = ref._semi_implicit(0.0, 1e-3, tuple(np.asarray(x) for x in P), 0, *[np.asarray(x) for x in
                       (qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2)])
     np.testing.assert_allclose(np.stack(got), np.stack(want), rtol=1e-13, atol=1e-15)
