@@ -146,7 +146,7 @@ def step(t, dt, scheme, P, s):
 
 def params_from(p) -> tuple:
     """The parameter tuple from an (unbatched) smojax ``Params`` (joint scenario)."""
-    from smojax.robots import dynamic_params
+    from smojax.physics.robots import dynamic_params
 
     d = np.stack([np.asarray(dynamic_params(type(p.robot)(*[np.asarray(x)[i] for x in p.robot]))) for i in range(2)], 1)
     u, sm, j = p.unc, p.smo, p.joint

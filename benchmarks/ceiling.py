@@ -48,7 +48,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
 from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
-from smojax.simulate import _compiled  # noqa: E402
+from smojax.engine.simulate import _compiled  # noqa: E402
 
 DT = 1e-3
 

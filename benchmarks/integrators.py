@@ -26,8 +26,8 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from smojax.scenarios import scenario  # noqa: E402
-from smojax.simulate import simulate  # noqa: E402
+from smojax.engine.scenarios import scenario  # noqa: E402
+from smojax.engine.simulate import simulate  # noqa: E402
 
 DTS = [1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2]
 

@@ -29,7 +29,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
-from smojax.simulate import _compiled  # noqa: E402
+from smojax.engine.simulate import _compiled  # noqa: E402
 
 
 def _section(txt: str, name: str) -> str:

@@ -43,8 +43,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
 from smojax import broadcast_params, scenario, simulate, simulate_batch  # noqa: E402
-from smojax.metrics import init as metrics_init  # noqa: E402
-from smojax.step import initial_carry, make_step  # noqa: E402
+from smojax.engine.metrics import init as metrics_init  # noqa: E402
+from smojax.engine.step import initial_carry, make_step  # noqa: E402
 
 
 def _peak_mb() -> float:
@@ -140,9 +140,9 @@ def bench_numba(batch, dtype, integrator, quick):
 def bench_scipy(horizon=0.5):
     from scipy.integrate import solve_ivp
 
-    from smojax.integrators import full_derivative
-    from smojax.state import State
-    from smojax.step import init_state, vector_field
+    from smojax.engine.integrators import full_derivative
+    from smojax.engine.state import State
+    from smojax.engine.step import init_state, vector_field
 
     p, cfg = scenario("joint", horizon=horizon)
     x0 = init_state(p, cfg)

@@ -31,8 +31,8 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, numpy as np
 from smojax import scenario
-from smojax.simulate import broadcast_params
-from smojax import tune
+from smojax.engine.simulate import broadcast_params
+from smojax.engine import gradients as tune
 
 mode, S, horizon, run = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4] == "run"
 p, cfg = scenario("s1", horizon=horizon)  # default integrator and dt

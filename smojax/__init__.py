@@ -6,12 +6,12 @@ with a clear message).
 """
 
 from smojax._types import STATUS_DIVERGED, STATUS_NAMES, STATUS_NONFINITE, STATUS_OK
-from smojax.channel import Impairments, no_impairments
-from smojax.metrics import Bands, Metrics
-from smojax.params import InitialState, Params, SimConfig, default_params
-from smojax.robots import Robot, dynamic_params, paper_robots, stack_pair
-from smojax.scenarios import SCENARIOS, scenario
-from smojax.simulate import SimResult, Trajectory, broadcast_params, simulate, simulate_batch
+from smojax.physics.channel import Impairments, no_impairments
+from smojax.engine.metrics import Bands, Metrics
+from smojax.engine.params import InitialState, Params, SimConfig, default_params
+from smojax.physics.robots import Robot, dynamic_params, paper_robots, stack_pair
+from smojax.engine.scenarios import SCENARIOS, scenario
+from smojax.engine.simulate import SimResult, Trajectory, broadcast_params, simulate, simulate_batch
 
 __version__ = "0.1.0"
 

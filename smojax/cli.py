@@ -77,8 +77,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
-    from smojax import plots
-    from smojax.results import open_results
+    from smojax.studies import plots
+    from smojax.studies.store import open_results
 
     ds = open_results(out)
     pcfg = json.loads(ds.attrs.get("plot", "{}"))
@@ -104,7 +104,7 @@ def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
 
 
 def _finish(sw, out, man, no_plot: bool) -> None:
-    from smojax.results import assemble
+    from smojax.studies.store import assemble
 
     if man["missing"]:
         print(f"{len(man['missing'])} of {man['n_chunks']} chunks not in {out} yet (other shards); "
@@ -126,15 +126,15 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from smojax.config import ConfigError
+    from smojax.studies.files import ConfigError
 
     try:
         if args.command == "reproduce":
-            from smojax.reproduce import reproduce
+            from smojax.studies.reproduce import reproduce
 
             reproduce(args.out)
         elif args.command == "sweep":
-            from smojax import sweep
+            from smojax.studies import sweep
 
             sw = sweep.load(args.file)  # validation happens here, before any compilation
             man = sweep.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             for p in _plot(args.dir, args.x, args.y, args.reduce, args.metric):
                 print(f"wrote {p}")
         elif args.command == "tune":
-            from smojax import tune_job
+            from smojax.studies import tuning as tune_job
 
             job = tune_job.load(args.file)  # validation happens here, before any compilation
             s = tune_job.run(job, args.out, progress=not args.quiet)
@@ -156,9 +156,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"gradient vs random search (same number of simulations): {s['winner'].replace('_', ' ')} wins")
             print(f"wrote {os.path.join(args.out, 'tuned.toml')}, report.md, summary.json, loss.csv, metrics.csv")
         elif args.command == "robustness":
-            from smojax import robustness
-            from smojax import sweep as sweepmod
-            from smojax.results import assemble
+            from smojax.studies import robustness
+            from smojax.studies import sweep as sweepmod
+            from smojax.studies.store import assemble
 
             study = robustness.load(args.file)  # validation happens here, before any compilation
             if args.rerun is not None:
@@ -179,8 +179,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"median settling {v['t_settle_median_s']:.3g} s")
             print(f"wrote {os.path.join(args.out, 'report.html')}, report.md, summary.json")
         elif args.command == "merge":
-            from smojax import sweep
-            from smojax.results import merge
+            from smojax.studies import sweep
+            from smojax.studies.store import merge
 
             man = merge(args.dirs, args.out)
             sw = sweep.load(os.path.join(args.out, "sweep.toml"))

@@ -7,7 +7,7 @@ import pytest
 
 from smojax import STATUS_OK, paper_robots, scenario, simulate, simulate_batch
 from smojax.controllers import afc, nac
-from smojax.model import (
+from smojax.physics.model import (
     coriolis_matrix,
     dynamic_parameters_ext,
     dynamic_regressor,
@@ -16,8 +16,8 @@ from smojax.model import (
     kinematic_regressor,
     mass_matrix,
 )
-from smojax.scenarios import stack_params
-from smojax.uncertainty import no_uncertainty
+from smojax.engine.scenarios import stack_params
+from smojax.physics.uncertainty import no_uncertainty
 
 ROBOTS = pytest.mark.parametrize("robot", paper_robots(), ids=["local", "remote"])
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from smojax import scenario, simulate
-from smojax.channel import quantise
+from smojax.physics.channel import quantise
 
 
 def _imp(p, **kw):
@@ -95,7 +95,7 @@ def test_sensor_noise_reaches_the_controller_only_when_on():
 
 
 def test_plant_parameter_errors_perturb_the_plant_only():
-    from smojax.step import plant_robot
+    from smojax.engine.step import plant_robot
 
     p, cfg = scenario("s1", horizon=0.3)
     assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(plant_robot(p), p.robot))
@@ -121,7 +121,7 @@ def test_compiling_out_unused_plant_errors_and_saturation_is_exact(name):
 
 
 def test_sweep_loader_compiles_out_only_what_the_file_never_sets(tmp_path):
-    from smojax import sweep
+    from smojax.studies import sweep
 
     base = '[sweep]\nname = "x"\nscenario = "s1"\n'
     f = tmp_path / "a.toml"

@@ -9,12 +9,12 @@ from smojax import scenario
 from smojax._math import phi, spow
 from smojax.controllers import smobc_joint, smobc_task
 from smojax.controllers._common import matvec
-from smojax.integrators import full_derivative
-from smojax.model import coriolis_matrix, end_effector, gravity, jacobian, mass_matrix
-from smojax.observers import smo_delta_dot
-from smojax.state import State
-from smojax.step import _measure, vector_field
-from smojax.uncertainty import no_uncertainty
+from smojax.engine.integrators import full_derivative
+from smojax.physics.model import coriolis_matrix, end_effector, gravity, jacobian, mass_matrix
+from smojax.physics.observers import smo_delta_dot
+from smojax.engine.state import State
+from smojax.engine.step import _measure, vector_field
+from smojax.physics.uncertainty import no_uncertainty
 
 _pair = jax.vmap
 
@@ -122,7 +122,7 @@ def test_passive_task_law_lyapunov_identity():
 
 @pytest.mark.parametrize("exact", [False, True])
 def test_smo_frozen_gain_matches_output(exact):
-    from smojax.observers import (
+    from smojax.physics.observers import (
         default_kobs_gains,
         kobs_injection,
         kobs_stiff_gain,

@@ -4,9 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from smojax import STATUS_OK, scenario, simulate
-from smojax.metrics import Bands, finalize, init, update
-from smojax.state import Diagnostics
-from smojax.uncertainty import HumanForce, Wall, human_force, theta_extra, theta_s1, theta_s2, wall_force
+from smojax.engine.metrics import Bands, finalize, init, update
+from smojax.engine.state import Diagnostics
+from smojax.physics.uncertainty import HumanForce, Wall, human_force, theta_extra, theta_s1, theta_s2, wall_force
 
 
 def _run_metrics(err_mm, dt, bands, tau=None):

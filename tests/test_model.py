@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from smojax import dynamic_params, paper_robots
-from smojax.model import (
+from smojax.physics.model import (
     coriolis_matrix,
     end_effector,
     forward_kinematics,

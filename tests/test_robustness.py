@@ -8,10 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from smojax import robustness, scenario, sweep
-from smojax.config import ConfigError
-from smojax.results import assemble
-from smojax.simulate import broadcast_params, simulate_batch
+from smojax import scenario
+from smojax.studies import robustness
+from smojax.studies import sweep
+from smojax.studies.files import ConfigError
+from smojax.studies.store import assemble
+from smojax.engine.simulate import broadcast_params, simulate_batch
 
 SMALL = """
 [sweep]

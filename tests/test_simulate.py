@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from smojax import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK, SimConfig, scenario, simulate, simulate_batch
-from smojax.scenarios import stack_params
-from smojax.simulate import _compiled, _run
+from smojax.engine.scenarios import stack_params
+from smojax.engine.simulate import _compiled, _run
 
 
 def _close(a, b, rtol=1e-12, atol=1e-14):

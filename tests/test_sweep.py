@@ -11,9 +11,9 @@ import warnings
 import numpy as np
 import pytest
 
-from smojax import sweep
-from smojax.config import ConfigError
-from smojax.results import assemble, merge, open_results
+from smojax.studies import sweep
+from smojax.studies.files import ConfigError
+from smojax.studies.store import assemble, merge, open_results
 
 HERE = os.path.dirname(__file__)
 ROOT = os.path.dirname(HERE)
@@ -91,7 +91,7 @@ def test_dt_beyond_the_stability_limit_warns_with_the_limit(tmp_path):
 @pytest.mark.parametrize("path", SHIPPED, ids=[os.path.basename(p) for p in SHIPPED])
 def test_shipped_sweep_files_load(path):
     if "[robustness]" in open(path).read():  # robustness files set every axis' n in [robustness]
-        from smojax import robustness
+        from smojax.studies import robustness
 
         sw = robustness.load(path).sweep
     else:
@@ -121,7 +121,7 @@ def test_initial_position_axis_goes_through_inverse_kinematics(tmp_path):
     b = sweep.build_batch(sw, np.arange(2))
     import jax
 
-    from smojax.model import end_effector
+    from smojax.physics.model import end_effector
 
     x = np.asarray(jax.vmap(end_effector)(jax_free_robot(b.robot, 0), b.init.q0[:, 0]))
     np.testing.assert_allclose(x[:, 0], [0.9, 1.1], atol=1e-12)
@@ -203,7 +203,7 @@ def test_multi_device_run_equals_single_device(tmp_path):
     path = _write(tmp_path, SMALL)
     code = (
         "import jax, sys; jax.config.update('jax_enable_x64', True)\n"
-        "from smojax import sweep; from smojax.results import assemble\n"
+        "from smojax import sweep; from smojax.studies.store import assemble\n"
         "sw = sweep.load(sys.argv[1]); man = sweep.run_sweep(sw, sys.argv[2], chunk_size=8, progress=False)\n"
         "assemble(sw, sys.argv[2], man); print(len(jax.devices()))\n"
     )
@@ -242,7 +242,7 @@ def test_killed_sweep_resumes_to_identical_results(tmp_path):
 
 
 def test_region_map_marks_non_ok_settings(tmp_path):
-    from smojax import plots
+    from smojax.studies import plots
 
     text = SMALL.replace('values = [10.0, 20.0, 40.0, 80.0]', 'values = [10.0, 20.0, 40.0, 1e9]')
     sw = sweep.load(_write(tmp_path, text))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from smojax import scenario
-from smojax.tune import Trainable, apply, initial_u, make_loss, optimise, value_and_grad
+from smojax.engine.gradients import Trainable, apply, initial_u, make_loss, optimise, value_and_grad
 
 SMOOTH = {"iae_task_mm_s": 1.0, "t_out_smooth_s": 10.0, "tv_smooth_Nm": 1e-4}
 

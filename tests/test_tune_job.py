@@ -12,9 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from smojax import scenario, sweep, tune, tune_job
-from smojax.config import ConfigError
-from smojax.metrics import Metrics
+from smojax import scenario
+from smojax.studies import sweep
+from smojax.engine import gradients as tune
+from smojax.studies import tuning as tune_job
+from smojax.studies.files import ConfigError
+from smojax.engine.metrics import Metrics
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
 

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from smojax._types import Array
 from smojax.controllers._common import matvec, transpose
 from smojax.controllers._taskref import task_reference
-from smojax.model import (
+from smojax.physics.model import (
     dynamic_parameters_ext,
     dynamic_regressor,
     jacobian,
@@ -33,7 +33,7 @@ from smojax.model import (
     kinematic_regressor,
     mass_matrix,
 )
-from smojax.robots import with_link_lengths
+from smojax.physics.robots import with_link_lengths
 
 VARIANTS = ("default", "bias")
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from smojax._types import Array
 from smojax.controllers._common import matvec, other, transpose
-from smojax.model import gravity
+from smojax.physics.model import gravity
 
 VARIANTS = ("task", "joint")
 

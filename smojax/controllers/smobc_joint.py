@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from smojax._math import phi, phi_and_prime, spow
 from smojax._types import Array
 from smojax.controllers._common import matvec, other
-from smojax.state import Measurements
+from smojax.engine.state import Measurements
 
 VARIANTS = ("passive", "feedforward", "printed")
 

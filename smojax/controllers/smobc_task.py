@@ -38,8 +38,8 @@ import jax.numpy as jnp
 from smojax._math import phi_and_prime, spow, ssign
 from smojax._types import Array
 from smojax.controllers._common import dls_inverse, inv_dot, matvec, other, transpose
-from smojax.observers import KinObsGains
-from smojax.state import Measurements
+from smojax.physics.observers import KinObsGains
+from smojax.engine.state import Measurements
 
 VARIANTS = ("passive", "mutual", "printed")
 

@@ -15,13 +15,13 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from smojax._types import DTYPES, Array
-from smojax.channel import Impairments, no_impairments
+from smojax.physics.channel import Impairments, no_impairments
 from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
-from smojax.metrics import Bands, default_bands
-from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS
-from smojax.observers import KinObsGains, SMOGains, default_kobs_gains, paper_smo_gains
-from smojax.robots import Robot, paper_robots, stack_pair
-from smojax.uncertainty import (
+from smojax.engine.metrics import Bands, default_bands
+from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS
+from smojax.physics.observers import KinObsGains, SMOGains, default_kobs_gains, paper_smo_gains
+from smojax.physics.robots import Robot, paper_robots, stack_pair
+from smojax.physics.uncertainty import (
     HumanForce,
     ThetaScenario,
     Uncertainty,

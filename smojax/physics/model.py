@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from smojax._types import Array
-from smojax.robots import Robot, dynamic_params
+from smojax.physics.robots import Robot, dynamic_params
 
 CORIOLIS_FORMS = ("christoffel", "printed")
 GRAVITY_FORMS = ("printed", "physical")

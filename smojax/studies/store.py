@@ -17,8 +17,8 @@ import shutil
 import numpy as np
 
 from smojax._types import STATUS_NAMES
-from smojax.config import ConfigError
-from smojax.sweep import Sweep, chunk_path, setting_values, write_json_atomic
+from smojax.studies.files import ConfigError
+from smojax.studies.sweep import Sweep, chunk_path, setting_values, write_json_atomic
 
 DATASET = "results.nc"
 TABLE = "results.csv"

@@ -26,14 +26,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax import config as cfgmod
+from smojax.studies import files as cfgmod
 from smojax._types import DTYPES
-from smojax.config import ConfigError, SweepSpec
-from smojax.metrics import Metrics
-from smojax.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
-from smojax.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
-from smojax.scenarios import SCENARIOS, scenario
-from smojax.simulate import simulate_batch
+from smojax.studies.files import ConfigError, SweepSpec
+from smojax.engine.metrics import Metrics
+from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
+from smojax.engine.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
+from smojax.engine.scenarios import SCENARIOS, scenario
+from smojax.engine.simulate import simulate_batch
 
 VIRTUAL_LEAVES = {"init.x_a": (2,), "init.x_b": (2,)}  # task-space initial positions [m]
 _MARGIN = 1e-3  # required distance of an initial position from the reach boundary [m]

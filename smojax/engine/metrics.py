@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
-from smojax.state import Diagnostics
+from smojax.engine.state import Diagnostics
 
 
 class Bands(NamedTuple):

@@ -16,10 +16,10 @@ import time
 import jax
 import numpy as np
 
-from smojax import plots
+from smojax.studies import plots
 from smojax._types import STATUS_NAMES
-from smojax.scenarios import scenario
-from smojax.simulate import simulate
+from smojax.engine.scenarios import scenario
+from smojax.engine.simulate import simulate
 
 # Table 2 of the paper: |eps|_d(1), |eps|_d(2) [mm] and |t|_d [s].
 PAPER_TABLE2 = {

@@ -15,11 +15,11 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array, cast_tree, resolve_dtype
-from smojax.metrics import Metrics, finalize
-from smojax.metrics import init as metrics_init
-from smojax.params import Params, SimConfig
-from smojax.state import Diagnostics, State
-from smojax.step import initial_carry, make_step
+from smojax.engine.metrics import Metrics, finalize
+from smojax.engine.metrics import init as metrics_init
+from smojax.engine.params import Params, SimConfig
+from smojax.engine.state import Diagnostics, State
+from smojax.engine.step import initial_carry, make_step
 
 
 class Trajectory(NamedTuple):

@@ -32,9 +32,9 @@ import re
 
 import numpy as np
 
-from smojax import sweep as sweepmod
-from smojax.config import check_number, did_you_mean, rule_error
-from smojax.params import CONTROLLERS
+from smojax.studies import sweep as sweepmod
+from smojax.studies.files import check_number, did_you_mean, rule_error
+from smojax.engine.params import CONTROLLERS
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
 _Z95 = 1.959963984540054
@@ -211,7 +211,7 @@ def analyse(study: Study, ds) -> dict:
 
 
 def _png(fig) -> bytes:
-    from smojax import plots
+    from smojax.studies import plots
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
@@ -221,7 +221,7 @@ def _png(fig) -> bytes:
 
 def write_report(study: Study, ds, out: str) -> dict:
     """Write ``summary.json``, ``report.md`` (+ PNGs) and a self-contained ``report.html``."""
-    from smojax import plots
+    from smojax.studies import plots
 
     s = analyse(study, ds)
     region = study.sweep.spec.region
@@ -349,8 +349,8 @@ def rerun(study: Study, sample: int, out: str) -> str:
     """Simulate one sample for every controller with trajectories; write ``rerun_SAMPLE.png``."""
     import jax
 
-    from smojax import plots
-    from smojax.simulate import simulate
+    from smojax.studies import plots
+    from smojax.engine.simulate import simulate
 
     n = study.sweep.combo_size
     if not 0 <= sample < n:

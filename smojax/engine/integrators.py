@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from smojax._math import solve2
 from smojax.controllers._common import matvec
-from smojax.state import Diagnostics, State, Stiff
+from smojax.engine.state import Diagnostics, State, Stiff
 
 VectorField = Callable[[object, State], tuple[State, Stiff, Diagnostics]]
 

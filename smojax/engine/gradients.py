@@ -38,10 +38,10 @@ import numpy as np
 import optax
 
 from smojax._types import Array, cast_tree
-from smojax.metrics import Metrics, finalize
-from smojax.metrics import init as metrics_init
-from smojax.params import Params, SimConfig
-from smojax.step import initial_carry, make_step
+from smojax.engine.metrics import Metrics, finalize
+from smojax.engine.metrics import init as metrics_init
+from smojax.engine.params import Params, SimConfig
+from smojax.engine.step import initial_carry, make_step
 
 TRANSFORMS = ("log", "softplus", "sigmoid")
 MODES = ("auto", "forward", "reverse")

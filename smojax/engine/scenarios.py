@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.model import inverse_kinematics
-from smojax.params import InitialState, Params, SimConfig, default_params
-from smojax.robots import Robot, stack_pair, unstack_pair
-from smojax.uncertainty import paper_human_force, theta_s1, theta_s2
+from smojax.physics.model import inverse_kinematics
+from smojax.engine.params import InitialState, Params, SimConfig, default_params
+from smojax.physics.robots import Robot, stack_pair, unstack_pair
+from smojax.physics.uncertainty import paper_human_force, theta_s1, theta_s2
 
 SCENARIOS = ("joint", "task", "s1", "s2")
 

@@ -44,11 +44,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax import sweep as sweepmod
-from smojax import tune
-from smojax.config import ConfigError, check_number, did_you_mean, parse_path, rule_error
-from smojax.simulate import simulate
-from smojax.tune import DIFFERENTIABLE, MODES, RISKS, Trainable
+from smojax.studies import sweep as sweepmod
+from smojax.engine import gradients as tune
+from smojax.studies.files import ConfigError, check_number, did_you_mean, parse_path, rule_error
+from smojax.engine.simulate import simulate
+from smojax.engine.gradients import DIFFERENTIABLE, MODES, RISKS, Trainable
 
 TUNE_KEYS = ("steps", "restarts", "optimizer", "learning_rate", "clip", "schedule", "spread", "seed", "mode", "risk",
              "cvar_alpha", "objective", "constraints", "trainable", "validation", "round_exponents", "q_max",
@@ -323,7 +323,7 @@ def _trajectory(job: TuneJob, u) -> dict:
 
 def run(job: TuneJob, out: str, progress: bool = True) -> dict:
     """Tune, evaluate, compare with random search and write every output into ``out``."""
-    from smojax import plots
+    from smojax.studies import plots
 
     os.makedirs(out, exist_ok=True)
     spec, cfg = job.spec, job.train.config

@@ -18,20 +18,20 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from smojax import channel as chan
+from smojax.physics import channel as chan
 from smojax._math import inv2
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
 from smojax.controllers._common import matvec, transpose
-from smojax.integrators import INTEGRATORS
-from smojax.metrics import Acc
-from smojax.metrics import update as metrics_update
-from smojax.model import coriolis_matrix, end_effector, gravity, jacobian, jacobian_dot, mass_matrix
-from smojax.observers import kobs_terms, smo_terms, smooth_norm
-from smojax.params import Params, SimConfig
-from smojax.robots import with_link_lengths
-from smojax.state import Diagnostics, Measurements, State, Stiff
-from smojax.uncertainty import disturbance, human_force, theta_extra, wall_force
+from smojax.engine.integrators import INTEGRATORS
+from smojax.engine.metrics import Acc
+from smojax.engine.metrics import update as metrics_update
+from smojax.physics.model import coriolis_matrix, end_effector, gravity, jacobian, jacobian_dot, mass_matrix
+from smojax.physics.observers import kobs_terms, smo_terms, smooth_norm
+from smojax.engine.params import Params, SimConfig
+from smojax.physics.robots import with_link_lengths
+from smojax.engine.state import Diagnostics, Measurements, State, Stiff
+from smojax.physics.uncertainty import disturbance, human_force, theta_extra, wall_force
 
 _pair = jax.vmap  # single-robot model functions mapped over the robot axis
 
