@@ -149,7 +149,7 @@ def params_from(p) -> tuple:
     from smojax.physics.robots import dynamic_params
 
     d = np.stack([np.asarray(dynamic_params(type(p.robot)(*[np.asarray(x)[i] for x in p.robot]))) for i in range(2)], 1)
-    u, sm, j = p.unc, p.smo, p.joint
+    u, sm, j = p.unc, p.smo, p.gains.joint
     f = lambda x: np.asarray(x, dtype=float)  # noqa: E731
     two = lambda x: np.broadcast_to(f(x), (2,)).copy()  # noqa: E731
     return (

@@ -48,7 +48,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
 from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
-from smojax.engine.simulate import _compiled  # noqa: E402
+from smojax import compile as compile_run  # noqa: E402
 
 DT = 1e-3
 
@@ -88,7 +88,7 @@ def bench_engine(B, dtype, n):
                       plant_errors=False, saturation=False)
     bp = broadcast_params(p, B)
     w = _best(lambda q: simulate_batch(q, cfg), (bp,))
-    return B * n / w, _hlo_stats(_compiled(cfg, True).lower(bp).compile())
+    return B * n / w, _hlo_stats(compile_run(cfg, batched=True).lower(bp).compile())
 
 
 def bench_xla_scalar(B, dtype, n, layout, tuned=False):

@@ -29,7 +29,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
-from smojax.engine.simulate import _compiled  # noqa: E402
+from smojax import compile as compile_run  # noqa: E402
 
 
 def _section(txt: str, name: str) -> str:
@@ -85,7 +85,7 @@ def main():
     for e in trace["traceEvents"]:
         if e.get("ph") == "X" and not e["name"].startswith(("$", "ThunkExecutor")):
             kernel_us[e["name"]] += e["dur"]
-    txt = _compiled(cfg, True).lower(bp).compile().as_text()
+    txt = compile_run(cfg, batched=True).lower(bp).compile().as_text()
     calls = dict(re.findall(r"^\s*%(\S+) = .*? calls=(%[\w.]+)", txt, re.M))
     chain = _frames(txt)
     by_fn = collections.Counter()

@@ -1,4 +1,4 @@
-"""The ``smojax`` command line. Enables float64 before any JAX computation.
+"""The ``smojax`` command line: one small function per command. Enables float64 first.
 
 Bad input (files, flags) ends with one line on stderr naming the file, key, value
 and rule, and exit status 2; no traceback.
@@ -22,7 +22,7 @@ def _shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def _chunk_size(text: str) -> int:
+def _positive_int(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
@@ -32,13 +32,25 @@ def _chunk_size(text: str) -> int:
     return v
 
 
+def _devices_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--devices", type=_positive_int, default=None, metavar="N",
+                   help="host (CPU) devices to shard batches over (default: one per core, or XLA_FLAGS' count)")
+
+
+def _plugin_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import a plug-in module (name or .py path) that registers controllers (repeatable)")
+
+
 def _engine_args(p: argparse.ArgumentParser) -> None:
     """The options of every command that runs the sweep engine."""
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="skip chunks already written")
     p.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
-    p.add_argument("--chunk-size", type=_chunk_size, default=None, help="settings per compiled call (default: from the file)")
+    p.add_argument("--chunk-size", type=_positive_int, default=None, help="settings per compiled call (default: from the file)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _devices_arg(p)
+    _plugin_arg(p)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -46,11 +58,14 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     rp = sub.add_parser("reproduce", help="run the paper's Section 4 scenarios; write figures and Table 2")
     rp.add_argument("--out", required=True, help="output directory")
+    _devices_arg(rp)
+    rp.set_defaults(run=cmd_reproduce)
 
     sp = sub.add_parser("sweep", help="run a sweep file; write labelled results and region maps")
     sp.add_argument("file", help="sweep file (TOML), e.g. sweeps/quickstart.toml")
     _engine_args(sp)
     sp.add_argument("--no-plot", action="store_true", help="do not draw region maps at the end")
+    sp.set_defaults(run=cmd_sweep)
 
     pp = sub.add_parser("plot", help="draw region maps of a finished sweep")
     pp.add_argument("dir", help="sweep output directory")
@@ -58,25 +73,40 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--y", default=None, help="dimension on the y axis")
     pp.add_argument("--reduce", default=None, choices=["min", "median", "max", "mean"])
     pp.add_argument("--metric", action="append", default=None, help="metric to map (repeatable)")
+    pp.set_defaults(run=cmd_plot)
 
     tp = sub.add_parser("tune", help="tune gains and mu by gradient on a tuning file; write tuned.toml and a report")
     tp.add_argument("file", help="tuning file (TOML with a [tune] section), e.g. sweeps/tune_joint.toml")
     tp.add_argument("--out", required=True, help="output directory")
     tp.add_argument("--quiet", action="store_true", help="no per-step progress")
+    _devices_arg(tp)
+    _plugin_arg(tp)
+    tp.set_defaults(run=cmd_tune)
 
     rb = sub.add_parser("robustness", help="Monte Carlo robustness study; write report.html, report.md, summary.json")
     rb.add_argument("file", help="robustness file (TOML with [robustness]), e.g. sweeps/robustness_paper.toml")
     _engine_args(rb)
     rb.add_argument("--rerun", type=int, default=None, metavar="SAMPLE", help="re-simulate one sample with trajectories")
+    rb.set_defaults(run=cmd_robustness)
 
     mp = sub.add_parser("merge", help="join the slices of a sharded sweep")
     mp.add_argument("dirs", nargs="+", help="shard output directories")
     mp.add_argument("--out", required=True, help="merged output directory")
     mp.add_argument("--no-plot", action="store_true")
+    _devices_arg(mp)
+    _plugin_arg(mp)
+    mp.set_defaults(run=cmd_merge)
     return ap
 
 
+def _check_out(out: str) -> None:
+    """``--out`` must be a directory or not exist yet (checked before any work)."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"--out: got {out!r}; it is an existing file, not a directory (name a new or existing folder)")
+
+
 def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
+    from smojax.controllers import get_controller
     from smojax.studies import plots
     from smojax.studies.store import open_results
 
@@ -90,7 +120,11 @@ def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
         if d is not None and d not in dims:
             raise ValueError(f"--x/--y: got {d!r}; allowed: {', '.join(dims)}")
     config = json.loads(ds.attrs["config"])
-    default_err = "e_ss_rad" if config["controller"] == "smobc_joint" else "eps_ss_mm"
+    try:
+        space = get_controller(config["controller"]).space_of(config["variant"])
+    except (ValueError, KeyError):  # a plug-in not imported in this process
+        space = "task"
+    default_err = "e_ss_rad" if space == "joint" else "eps_ss_mm"
     metrics = metrics or pcfg.get("metrics") or [m for m in ("t_settle_s", default_err) if m in ds]
     written = []
     for m in metrics:
@@ -104,6 +138,7 @@ def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
 
 
 def _finish(sw, out, man, no_plot: bool) -> None:
+    from smojax._types import STATUS_OK
     from smojax.studies.store import assemble
 
     if man["missing"]:
@@ -111,11 +146,98 @@ def _finish(sw, out, man, no_plot: bool) -> None:
               f"join the shard directories with: smojax merge DIR... --out DIR", file=sys.stderr)
         return
     ds = assemble(sw, out, man)
-    n_ok = int((ds["status"].values == 0).sum())
-    print(f"{sw.size} settings: {n_ok} ok, {sw.size - n_ok} not ok; wrote {os.path.join(out, 'results.nc')} and results.csv")
+    n_ok = int((ds["status"].values == STATUS_OK).sum())
+    what = "" if sw.spec.axes else (f" (the file has no [[axes]]: one setting, scenario {sw.spec.scenario!r} "
+                                    "with its [config] and [params])")
+    print(f"{sw.size} setting{'s' if sw.size != 1 else ''}{what}: {n_ok} ok, {sw.size - n_ok} not ok; "
+          f"wrote {os.path.join(out, 'results.nc')} and results.csv")
     if not no_plot:
         for p in _plot(out):
             print(f"wrote {p}")
+
+
+def cmd_reproduce(args) -> int:
+    from smojax.studies.reproduce import reproduce
+
+    _check_out(args.out)
+    reproduce(args.out)
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from smojax.studies import executor, plan
+
+    _check_out(args.out)
+    sw = plan.load(args.file, plugins=tuple(args.plugin))  # validation happens here, before any compilation
+    man = executor.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
+                             chunk_size=args.chunk_size, progress=not args.quiet)
+    _finish(sw, args.out, man, args.no_plot)
+    return 0
+
+
+def cmd_plot(args) -> int:
+    for p in _plot(args.dir, args.x, args.y, args.reduce, args.metric):
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from smojax.studies import tuning
+
+    _check_out(args.out)
+    job = tuning.load(args.file, plugins=tuple(args.plugin))  # validation happens here, before any compilation
+    s = tuning.run(job, args.out, progress=not args.quiet)
+    val = {r["candidate"]: r for r in s["metrics"] if r["samples"] == "validation"}
+    for name, r in val.items():
+        print(f"{name:>14}: validation objective {r['objective']:.4g}, median settling {r['t_settle_median_s']:.4g} s, "
+              f"settled {100 * r['settled_fraction']:.0f}%")
+    if s["winner"]:
+        print(f"gradient vs random search (same number of simulations): {s['winner'].replace('_', ' ')} wins")
+    print(f"wrote {os.path.join(args.out, 'tuned.toml')}, report.md, summary.json, loss.csv, metrics.csv")
+    return 0
+
+
+def cmd_robustness(args) -> int:
+    from smojax.studies import executor, robustness
+    from smojax.studies.store import assemble
+
+    _check_out(args.out)
+    study = robustness.load(args.file, plugins=tuple(args.plugin))  # validation happens here, before any compilation
+    if args.rerun is not None:
+        os.makedirs(args.out, exist_ok=True)
+        print(f"wrote {robustness.rerun(study, args.rerun, args.out)}")
+        return 0
+    man = executor.run_sweep(study.sweep, args.out, resume=args.resume, shard=args.shard,
+                             chunk_size=args.chunk_size, progress=not args.quiet)
+    if man["missing"]:
+        print(f"{len(man['missing'])} of {man['n_chunks']} chunks not in {args.out} yet (other shards); "
+              f"join them with: smojax merge DIR... --out DIR, then rerun with --resume", file=sys.stderr)
+        return 0
+    ds = assemble(study.sweep, args.out, man)
+    s = robustness.write_report(study, ds, args.out)
+    for c, v in s["controllers"].items():
+        lo, hi = v["success_ci95"]
+        print(f"{c:>12}: success {100 * v['success_rate']:.2f}% (95% CI {100 * lo:.2f}-{100 * hi:.2f}%), "
+              f"median settling {v['t_settle_median_s']:.3g} s")
+    print(f"wrote {os.path.join(args.out, 'report.html')}, report.md, summary.json")
+    return 0
+
+
+def cmd_merge(args) -> int:
+    from smojax.studies import plan
+    from smojax.studies.store import merge
+
+    _check_out(args.out)
+    man = merge(args.dirs, args.out)
+    recorded = []
+    for d in args.dirs:
+        path = os.path.join(d, "plugins.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                recorded += [p for p in json.load(f) if os.path.exists(p)]
+    sw = plan.load(os.path.join(args.out, "sweep.toml"), plugins=tuple(dict.fromkeys(recorded + args.plugin)))
+    _finish(sw, args.out, man, args.no_plot)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,70 +247,17 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")  # files only, no display needed
     import jax
 
+    from smojax.engine.devices import use_host_devices
+
+    use_host_devices(getattr(args, "devices", None))  # before any JAX computation
     jax.config.update("jax_enable_x64", True)
     from smojax.studies.files import ConfigError
 
     try:
-        if args.command == "reproduce":
-            from smojax.studies.reproduce import reproduce
-
-            reproduce(args.out)
-        elif args.command == "sweep":
-            from smojax.studies import sweep
-
-            sw = sweep.load(args.file)  # validation happens here, before any compilation
-            man = sweep.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
-                                  chunk_size=args.chunk_size, progress=not args.quiet)
-            _finish(sw, args.out, man, args.no_plot)
-        elif args.command == "plot":
-            for p in _plot(args.dir, args.x, args.y, args.reduce, args.metric):
-                print(f"wrote {p}")
-        elif args.command == "tune":
-            from smojax.studies import tuning as tune_job
-
-            job = tune_job.load(args.file)  # validation happens here, before any compilation
-            s = tune_job.run(job, args.out, progress=not args.quiet)
-            val = {r["candidate"]: r for r in s["metrics"] if r["samples"] == "validation"}
-            for name, r in val.items():
-                print(f"{name:>14}: validation objective {r['objective']:.4g}, median settling {r['t_settle_median_s']:.4g} s, "
-                      f"settled {100 * r['settled_fraction']:.0f}%")
-            if s["winner"]:
-                print(f"gradient vs random search (same number of simulations): {s['winner'].replace('_', ' ')} wins")
-            print(f"wrote {os.path.join(args.out, 'tuned.toml')}, report.md, summary.json, loss.csv, metrics.csv")
-        elif args.command == "robustness":
-            from smojax.studies import robustness
-            from smojax.studies import sweep as sweepmod
-            from smojax.studies.store import assemble
-
-            study = robustness.load(args.file)  # validation happens here, before any compilation
-            if args.rerun is not None:
-                os.makedirs(args.out, exist_ok=True)
-                print(f"wrote {robustness.rerun(study, args.rerun, args.out)}")
-                return 0
-            man = sweepmod.run_sweep(study.sweep, args.out, resume=args.resume, shard=args.shard,
-                                     chunk_size=args.chunk_size, progress=not args.quiet)
-            if man["missing"]:
-                print(f"{len(man['missing'])} of {man['n_chunks']} chunks not in {args.out} yet (other shards); "
-                      f"join them with: smojax merge DIR... --out DIR, then rerun with --resume", file=sys.stderr)
-                return 0
-            ds = assemble(study.sweep, args.out, man)
-            s = robustness.write_report(study, ds, args.out)
-            for c, v in s["controllers"].items():
-                lo, hi = v["success_ci95"]
-                print(f"{c:>12}: success {100 * v['success_rate']:.2f}% (95% CI {100 * lo:.2f}-{100 * hi:.2f}%), "
-                      f"median settling {v['t_settle_median_s']:.3g} s")
-            print(f"wrote {os.path.join(args.out, 'report.html')}, report.md, summary.json")
-        elif args.command == "merge":
-            from smojax.studies import sweep
-            from smojax.studies.store import merge
-
-            man = merge(args.dirs, args.out)
-            sw = sweep.load(os.path.join(args.out, "sweep.toml"))
-            _finish(sw, args.out, man, args.no_plot)
+        return args.run(args)
     except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f"smojax: error: {e}", file=sys.stderr)
         return 2
-    return 0
 
 
 if __name__ == "__main__":

@@ -48,12 +48,12 @@ def test_nac_lyapunov_non_increasing_with_exact_parameters():
     p = p._replace(
         unc=no_uncertainty(),
         theta=p.theta._replace(step_amp=jnp.zeros(())),
-        nac=p.nac._replace(gamma_k=z, rho=jnp.asarray(0.0)),
+        gains=p.gains.replace(nac=p.gains.nac._replace(gamma_k=z, rho=jnp.asarray(0.0))),
     )
     r = simulate(p, cfg)
     assert int(r.status) == STATUS_OK
     theta_true = jax.vmap(dynamic_parameters_ext)(p.robot)
-    V = jax.vmap(lambda q, qd, x, st: nac.lyapunov(p.nac, p.robot, q, qd, x, st, theta_true))(
+    V = jax.vmap(lambda q, qd, x, st: nac.lyapunov(p.gains.nac, p.robot, q, qd, x, st, theta_true))(
         r.traj.state.q, r.traj.state.qd, r.traj.diag.x, r.traj.state.ctrl
     )
     V = np.asarray(V)

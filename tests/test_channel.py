@@ -121,13 +121,13 @@ def test_compiling_out_unused_plant_errors_and_saturation_is_exact(name):
 
 
 def test_sweep_loader_compiles_out_only_what_the_file_never_sets(tmp_path):
-    from smojax.studies import sweep
+    from smojax.studies import chunks, executor, plan
 
     base = '[sweep]\nname = "x"\nscenario = "s1"\n'
     f = tmp_path / "a.toml"
     f.write_text(base)
-    cfg = sweep.load(str(f)).config
+    cfg = plan.load(str(f)).config
     assert not cfg.plant_errors and not cfg.saturation and not cfg.channel and not cfg.sensors
     f.write_text(base + '[params]\n"imp.tau_max" = 30.0\n[[axes]]\npath = "unc.rel_m[0,1]"\nvalues = [0.0, 0.1]\n')
-    cfg = sweep.load(str(f)).config
+    cfg = plan.load(str(f)).config
     assert cfg.plant_errors and cfg.saturation

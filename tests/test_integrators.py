@@ -14,7 +14,7 @@ def _smooth_params():
     p, _ = scenario("joint", horizon=T)
     return p._replace(
         smo=p.smo._replace(sigma1=jnp.asarray(1.0), mu=jnp.asarray(1.0), K=jnp.full(2, 50.0)),
-        joint=p.joint._replace(sigma2=jnp.asarray(1.0), lam=jnp.asarray(1e-3)),
+        gains=p.gains.replace(joint=p.gains.joint._replace(sigma2=jnp.asarray(1.0), lam=jnp.asarray(1e-3))),
         unc=p.unc._replace(coulomb=jnp.zeros((2, 2))),
     )
 

@@ -13,7 +13,7 @@ from smojax.engine.integrators import full_derivative
 from smojax.physics.model import coriolis_matrix, end_effector, gravity, jacobian, mass_matrix
 from smojax.physics.observers import smo_delta_dot
 from smojax.engine.state import State
-from smojax.engine.step import _measure, vector_field
+from smojax.engine.step import _context, _measure, vector_field
 from smojax.physics.uncertainty import no_uncertainty
 
 _pair = jax.vmap
@@ -73,8 +73,8 @@ def test_passive_joint_law_lyapunov_identity():
     """dV/dt = -sum(k3 s^T [s]^sigma + k1 k2 e^T Phi(e)) for V = sum s^T H s / 2 + k2 |e_a|^2 / 2."""
     p, cfg = scenario("joint")
     p = p._replace(unc=no_uncertainty())
-    g = p.joint
-    qdd = _exact_closed_loop(p, cfg, lambda m: smobc_joint.torque(g, m, jnp.zeros((2, 2)), "passive"))
+    g = p.gains.joint
+    qdd = _exact_closed_loop(p, cfg, lambda m: smobc_joint.torque(g, m, jnp.zeros((2, 2)), _context(p, cfg)))
     k1, k2, k3 = float(g.k1[0]), float(g.k2[0]), float(g.k3[0])
 
     def V(q, qd):
@@ -98,9 +98,9 @@ def test_passive_task_law_lyapunov_identity():
     Exact kinematics (no Delta J), exact compensation, rho = 0.
     """
     p, cfg = scenario("s1")
-    p = p._replace(unc=no_uncertainty(), task=p.task._replace(rho=jnp.asarray(0.0)))
-    g = p.task
-    qdd = _exact_closed_loop(p, cfg, lambda m: smobc_task.torque(g, p.kobs, m, jnp.zeros((2, 2)), "passive"))
+    p = p._replace(unc=no_uncertainty(), gains=p.gains.replace(task=p.gains.task._replace(rho=jnp.asarray(0.0))))
+    g = p.gains.task
+    qdd = _exact_closed_loop(p, cfg, lambda m: smobc_task.torque(g, m, jnp.zeros((2, 2)), _context(p, cfg)))
     k4c, k5, k6 = float(g.k4c[0]), float(g.k5[0]), float(g.k6[0])
 
     def V(q, qd):

@@ -10,7 +10,7 @@ import pytest
 
 from smojax import scenario
 from smojax.studies import robustness
-from smojax.studies import sweep
+from smojax.studies import chunks, executor, plan
 from smojax.studies.files import ConfigError
 from smojax.studies.store import assemble
 from smojax.engine.simulate import broadcast_params, simulate_batch
@@ -56,7 +56,7 @@ def _write(tmp_path, text, name="r.toml"):
 
 
 def _run(study, out, chunk_size):
-    man = sweep.run_sweep(study.sweep, str(out), chunk_size=chunk_size, progress=False)
+    man = executor.run_sweep(study.sweep, str(out), chunk_size=chunk_size, progress=False)
     ds = assemble(study.sweep, str(out), man)
     return robustness.write_report(study, ds, str(out))
 
@@ -82,7 +82,7 @@ def test_zero_impairments_reproduce_the_nominal_simulation_exactly(tmp_path):
     text = text.split("[[axes]]\npath = \"imp.delay[0]\"")[0]  # only rel_H is sampled; every impairment is zero
     study = robustness.load(_write(tmp_path, text))
     assert study.sweep.config.channel and study.sweep.config.sensors
-    man = sweep.run_sweep(study.sweep, str(tmp_path / "o"), chunk_size=6, progress=False)
+    man = executor.run_sweep(study.sweep, str(tmp_path / "o"), chunk_size=6, progress=False)
     ds = assemble(study.sweep, str(tmp_path / "o"), man)
     p, cfg = scenario("s1", horizon=0.4)
     rel = np.asarray(study.sweep.spec.axes[1].values)

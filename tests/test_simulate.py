@@ -5,9 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import smojax
 from smojax import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK, SimConfig, scenario, simulate, simulate_batch
 from smojax.engine.scenarios import stack_params
-from smojax.engine.simulate import _compiled, _run
+from smojax.engine.simulate import run
 
 
 def _close(a, b, rtol=1e-12, atol=1e-14):
@@ -18,7 +19,7 @@ def _close(a, b, rtol=1e-12, atol=1e-14):
 def _variants(base, key, values):
     out = []
     for v in values:
-        out.append(base._replace(task=base.task._replace(**{key: jnp.full(2, v)})))
+        out.append(smojax.set_leaf(base, f"task.{key}", jnp.full(2, v)))
     return out
 
 
@@ -37,7 +38,7 @@ def test_jit_equals_no_jit():
     p, cfg = scenario("joint", horizon=0.02)
     jitted = simulate(p, cfg)
     with jax.disable_jit():
-        eager = _run(p, cfg)
+        eager = run(p, cfg)
     _close(jitted.metrics, eager.metrics, rtol=1e-10)
     _close(jitted.final, eager.final, rtol=1e-10)
 
@@ -46,9 +47,9 @@ def test_second_call_with_new_values_does_not_recompile():
     p, cfg = scenario("s2", horizon=0.05, dt=1e-3)
     cfg = SimConfig(**{**cfg.__dict__, "horizon": 0.051})  # a config no other test uses
     simulate(p, cfg)
-    fn = _compiled(cfg, False)
+    fn = smojax.compile(cfg)
     n0 = fn._cache_size()
-    p2 = p._replace(task=p.task._replace(k5=jnp.full(2, 33.0)), init=p.init._replace(qd0=p.init.qd0 + 0.1))
+    p2 = smojax.set_leaf(p, "task.k5", jnp.full(2, 33.0))._replace(init=p.init._replace(qd0=p.init.qd0 + 0.1))
     r2 = simulate(p2, cfg)
     assert fn._cache_size() == n0 == 1
     assert np.isfinite(float(r2.metrics.eps_final_mm))
@@ -59,7 +60,7 @@ def test_failing_setting_does_not_leak_into_the_batch():
     good1 = p
     diverging = p._replace(init=p.init._replace(qd0=jnp.full((2, 2), 500.0)))  # |qd| > qd_max = 200
     nonfinite = p._replace(smo=p.smo._replace(K=jnp.full(2, jnp.nan)))
-    good2 = p._replace(joint=p.joint._replace(k3=jnp.full(2, 8.0)))
+    good2 = smojax.set_leaf(p, "joint.k3", jnp.full(2, 8.0))
     batch = simulate_batch(stack_params([good1, diverging, nonfinite, good2]), cfg)
     assert list(np.asarray(batch.status)) == [STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK]
     for i, it in ((0, good1), (3, good2)):

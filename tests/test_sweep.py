@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 import pytest
 
-from smojax.studies import sweep
+from smojax.studies import chunks, executor, plan
 from smojax.studies.files import ConfigError
 from smojax.studies.store import assemble, merge, open_results
 
@@ -70,7 +70,7 @@ def _expect(path):
 @pytest.mark.parametrize("path", BAD, ids=[os.path.basename(p) for p in BAD])
 def test_bad_sweep_files_are_rejected_with_the_expected_message(path):
     with pytest.raises(ConfigError) as ei:
-        sweep.load(path)
+        plan.load(path)
     msg = str(ei.value)
     assert msg.startswith(path + ": "), msg
     assert _expect(path) in msg, msg
@@ -84,7 +84,7 @@ def test_bad_file_from_the_cli_exits_2_without_traceback():
 
 
 def test_dt_beyond_the_stability_limit_warns_with_the_limit(tmp_path):
-    sw = sweep.load(_write(tmp_path, '[config]\nintegrator = "euler"\ndt = 0.002\nhorizon = 1.0\n'))
+    sw = plan.load(_write(tmp_path, '[config]\nintegrator = "euler"\ndt = 0.002\nhorizon = 1.0\n'))
     assert any("5e-04" in w or "0.0005" in w for w in sw.warnings), sw.warnings
 
 
@@ -95,30 +95,30 @@ def test_shipped_sweep_files_load(path):
 
         sw = robustness.load(path).sweep
     else:
-        sw = sweep.load(path)
+        sw = plan.load(path)
     assert sw.size >= 2
     assert open(path).read().startswith("#")  # documented in a comment header
 
 
 def test_grid_zip_and_random_axes(tmp_path):
-    sw = sweep.load(_write(tmp_path, SMALL))
+    sw = plan.load(_write(tmp_path, SMALL))
     assert sw.spec.shape == (3, 4, 2) and sw.size == 24
-    vals = sweep.setting_values(sw, np.arange(sw.size))
+    vals = plan.setting_values(sw, np.arange(sw.size))
     np.testing.assert_allclose(np.unique(vals["k4c"]), [0.5, 1.0, 2.0])
-    b = sweep.build_batch(sw, np.arange(sw.size))
-    np.testing.assert_allclose(b.task.k4c[:, 0], vals["k4c"])
-    np.testing.assert_allclose(b.task.k4c[:, 1], vals["k4c"])  # broadcast to both robots
+    b = plan.build_batch(sw, np.arange(sw.size))
+    np.testing.assert_allclose(b.gains.task.k4c[:, 0], vals["k4c"])
+    np.testing.assert_allclose(b.gains.task.k4c[:, 1], vals["k4c"])  # broadcast to both robots
     np.testing.assert_allclose(b.unc.rel_H[:, 1], vals["rel_H"])
     # the same seed gives the same random values; another seed does not
-    again = sweep.load(_write(tmp_path, SMALL, "t.toml"))
-    assert sweep.setting_values(again, np.arange(24))["rel_C"].tolist() == vals["rel_C"].tolist()
-    other = sweep.load(_write(tmp_path, SMALL.replace('name = "small"', 'name = "small"\nseed = 3'), "u.toml"))
-    assert sweep.setting_values(other, np.arange(24))["rel_C"].tolist() != vals["rel_C"].tolist()
+    again = plan.load(_write(tmp_path, SMALL, "t.toml"))
+    assert plan.setting_values(again, np.arange(24))["rel_C"].tolist() == vals["rel_C"].tolist()
+    other = plan.load(_write(tmp_path, SMALL.replace('name = "small"', 'name = "small"\nseed = 3'), "u.toml"))
+    assert plan.setting_values(other, np.arange(24))["rel_C"].tolist() != vals["rel_C"].tolist()
 
 
 def test_initial_position_axis_goes_through_inverse_kinematics(tmp_path):
-    sw = sweep.load(_write(tmp_path, '[[axes]]\npath = "init.x_a[0]"\nname = "xa"\nvalues = [0.9, 1.1]\n'))
-    b = sweep.build_batch(sw, np.arange(2))
+    sw = plan.load(_write(tmp_path, '[[axes]]\npath = "init.x_a[0]"\nname = "xa"\nvalues = [0.9, 1.1]\n'))
+    b = plan.build_batch(sw, np.arange(2))
     import jax
 
     from smojax.physics.model import end_effector
@@ -135,13 +135,13 @@ def jax_free_robot(robot, i):
 
 
 def _run(sw, out, **kw):
-    man = sweep.run_sweep(sw, str(out), progress=False, **kw)
+    man = executor.run_sweep(sw, str(out), progress=False, **kw)
     assert not man["missing"]
     return assemble(sw, str(out), man)
 
 
 def test_labelled_results_and_chunk_size_invariance(tmp_path):
-    sw = sweep.load(_write(tmp_path, SMALL))
+    sw = plan.load(_write(tmp_path, SMALL))
     a = _run(sw, tmp_path / "a", chunk_size=5)
     b = _run(sw, tmp_path / "b", chunk_size=24)
     assert list(a["t_settle_s"].dims) == ["k4c", "k5", "sample"]
@@ -158,10 +158,10 @@ def test_labelled_results_and_chunk_size_invariance(tmp_path):
 
 
 def test_shards_merge_to_the_full_run(tmp_path):
-    sw = sweep.load(_write(tmp_path, SMALL))
+    sw = plan.load(_write(tmp_path, SMALL))
     full = _run(sw, tmp_path / "full", chunk_size=4)
     for i in range(3):
-        man = sweep.run_sweep(sw, str(tmp_path / f"s{i}"), shard=(i, 3), chunk_size=4, progress=False)
+        man = executor.run_sweep(sw, str(tmp_path / f"s{i}"), shard=(i, 3), chunk_size=4, progress=False)
         assert man["missing"]  # one shard alone is incomplete
     man = merge([str(tmp_path / f"s{i}") for i in range(3)], str(tmp_path / "m"))
     assert not man["missing"]
@@ -170,29 +170,29 @@ def test_shards_merge_to_the_full_run(tmp_path):
 
 
 def test_resume_needs_the_same_sweep(tmp_path):
-    sw = sweep.load(_write(tmp_path, SMALL))
-    sweep.run_sweep(sw, str(tmp_path / "o"), chunk_size=12, progress=False)
-    other = sweep.load(_write(tmp_path, SMALL.replace("horizon = 0.2", "horizon = 0.3"), "v.toml"))
+    sw = plan.load(_write(tmp_path, SMALL))
+    executor.run_sweep(sw, str(tmp_path / "o"), chunk_size=12, progress=False)
+    other = plan.load(_write(tmp_path, SMALL.replace("horizon = 0.2", "horizon = 0.3"), "v.toml"))
     with pytest.raises(ConfigError, match="same sweep file"):
-        sweep.run_sweep(other, str(tmp_path / "o"), resume=True, chunk_size=12, progress=False)
+        executor.run_sweep(other, str(tmp_path / "o"), resume=True, chunk_size=12, progress=False)
 
 
 def test_resume_removes_half_written_chunk_files(tmp_path):
-    sw = sweep.load(_write(tmp_path, SMALL))
+    sw = plan.load(_write(tmp_path, SMALL))
     out = str(tmp_path / "o")
-    sweep.run_sweep(sw, out, chunk_size=12, progress=False)
-    os.remove(sweep.chunk_path(out, 1))
-    stale = sweep.chunk_path(out, 1) + ".999999.tmp"
+    executor.run_sweep(sw, out, chunk_size=12, progress=False)
+    os.remove(chunks.chunk_path(out, 1))
+    stale = chunks.chunk_path(out, 1) + ".999999.tmp"
     with open(stale, "wb") as f:
         f.write(b"PK\x03\x04 truncated")  # what a SIGKILL mid-write leaves
-    man = sweep.run_sweep(sw, out, resume=True, chunk_size=12, progress=False)
+    man = executor.run_sweep(sw, out, resume=True, chunk_size=12, progress=False)
     assert not man["missing"] and not os.path.exists(stale)
     assert not glob.glob(os.path.join(out, "chunks", "*.tmp"))
 
 
 def test_static_axes_compile_once_per_combination(tmp_path):
     text = SMALL.replace('[[axes]]\npath = "task.k4c"', '[[axes]]\npath = "config.variant"\nname = "variant"\nvalues = ["passive", "printed"]\n[[axes]]\npath = "task.k4c"', 1)
-    sw = sweep.load(_write(tmp_path, text))
+    sw = plan.load(_write(tmp_path, text))
     assert sw.spec.shape[0] == 2 and sw.n_combos == 2
     ds = _run(sw, tmp_path / "o", chunk_size=8)
     status = ds["status"].values
@@ -203,8 +203,8 @@ def test_multi_device_run_equals_single_device(tmp_path):
     path = _write(tmp_path, SMALL)
     code = (
         "import jax, sys; jax.config.update('jax_enable_x64', True)\n"
-        "from smojax import sweep; from smojax.studies.store import assemble\n"
-        "sw = sweep.load(sys.argv[1]); man = sweep.run_sweep(sw, sys.argv[2], chunk_size=8, progress=False)\n"
+        "from smojax.studies import executor, plan; from smojax.studies.store import assemble\n"
+        "sw = plan.load(sys.argv[1]); man = executor.run_sweep(sw, sys.argv[2], chunk_size=8, progress=False)\n"
         "assemble(sw, sys.argv[2], man); print(len(jax.devices()))\n"
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
@@ -212,7 +212,7 @@ def test_multi_device_run_equals_single_device(tmp_path):
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().endswith("4")
-    single = _run(sweep.load(path), tmp_path / "single", chunk_size=8)
+    single = _run(plan.load(path), tmp_path / "single", chunk_size=8)
     multi = open_results(str(tmp_path / "multi"))
     assert "x4" in multi.attrs["device"]
     for v in ("t_settle_s", "eps_final_mm", "eps_d_mm", "status"):
@@ -236,7 +236,7 @@ def test_killed_sweep_resumes_to_identical_results(tmp_path):
     assert r.returncode == 0, r.stderr
     assert not glob.glob(str(out / "chunks" / "*.tmp"))
     resumed = open_results(str(out))
-    clean = _run(sweep.load(path), tmp_path / "clean", chunk_size=1)
+    clean = _run(plan.load(path), tmp_path / "clean", chunk_size=1)
     for v in ("t_settle_s", "eps_final_mm", "eps_d_mm", "status", "t_fail"):
         np.testing.assert_array_equal(resumed[v].values, clean[v].values)
 
@@ -245,7 +245,7 @@ def test_region_map_marks_non_ok_settings(tmp_path):
     from smojax.studies import plots
 
     text = SMALL.replace('values = [10.0, 20.0, 40.0, 80.0]', 'values = [10.0, 20.0, 40.0, 1e9]')
-    sw = sweep.load(_write(tmp_path, text))
+    sw = plan.load(_write(tmp_path, text))
     ds = _run(sw, tmp_path / "o", chunk_size=24)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no RuntimeWarnings from all-NaN slices leak out

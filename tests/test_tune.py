@@ -55,9 +55,9 @@ def test_reparameterisation_round_trip_and_bounds():
           Trainable("task.sigma4", transform="sigmoid", lo=0.1, hi=0.9))
     u = initial_u(p, ts)
     q = apply(p, ts, jnp.asarray(u))
-    np.testing.assert_allclose(q.task.k5, p.task.k5, rtol=1e-12)
-    np.testing.assert_allclose(q.task.k6, p.task.k6, rtol=1e-12)
-    np.testing.assert_allclose(q.task.sigma4, p.task.sigma4, rtol=1e-12)
+    np.testing.assert_allclose(q.gains.task.k5, p.gains.task.k5, rtol=1e-12)
+    np.testing.assert_allclose(q.gains.task.k6, p.gains.task.k6, rtol=1e-12)
+    np.testing.assert_allclose(q.gains.task.sigma4, p.gains.task.sigma4, rtol=1e-12)
     far = apply(p, ts, jnp.asarray([50.0, -50.0, 1e3]))
     assert float(far.task.k5[0]) > 0 and float(far.task.k6[0]) > 0 and 0.1 < float(far.task.sigma4) <= 0.9
     with pytest.raises(ValueError, match="transform"):

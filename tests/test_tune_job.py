@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from smojax import scenario
-from smojax.studies import sweep
+from smojax.studies import chunks, executor, plan
 from smojax.engine import gradients as tune
 from smojax.studies import tuning as tune_job
 from smojax.studies.files import ConfigError
@@ -129,8 +129,8 @@ def test_bad_tune_sections_are_rejected_before_compiling(tmp_path, old, new, mes
 def test_held_out_samples_are_fresh_draws(tmp_path):
     job = tune_job.load(_write(tmp_path, SMALL))
     assert job.held_out and job.train.size == 2 and job.validation.size == 3
-    a = sweep.setting_values(job.train, np.arange(2))["rel_H"]
-    b = sweep.setting_values(job.validation, np.arange(3))["rel_H"]
+    a = plan.setting_values(job.train, np.arange(2))["rel_H"]
+    b = plan.setting_values(job.validation, np.arange(3))["rel_H"]
     assert not np.isin(a, b).any()
 
 
@@ -152,20 +152,20 @@ def test_tune_cli_writes_every_output_and_the_fragment_is_includable(tmp_path):
     frag = (out / "tuned.toml").read_text()
     assert '"joint.sigma2" = "' in frag  # rounded to an odd/odd fraction
     user = _write(tmp_path, f'[sweep]\nname = "use"\nscenario = "joint"\ninclude = "{out / "tuned.toml"}"\n', "use.toml")
-    sw = sweep.load(user)
-    np.testing.assert_allclose(sw.base.joint.k1, s["tuned"]["joint.k1"], rtol=1e-12)
+    sw = plan.load(user)
+    np.testing.assert_allclose(sw.base.gains.joint.k1, s["tuned"]["joint.k1"], rtol=1e-12)
     num, den = s["odd_fractions"]["joint.sigma2"].split("/")
-    np.testing.assert_allclose(sw.base.joint.sigma2, int(num) / int(den), rtol=1e-12)
+    np.testing.assert_allclose(sw.base.gains.joint.sigma2, int(num) / int(den), rtol=1e-12)
 
 
 def test_bad_include_is_reported(tmp_path):
     frag = _write(tmp_path, '[params]\n"joint.k1" = 0.3\n[config]\ndt = 1e-3\n', "frag.toml")
     user = _write(tmp_path, f'[sweep]\nname = "use"\ninclude = "{frag}"\n', "use.toml")
     with pytest.raises(ConfigError, match=r"sweep.include: .*holds only \[params\]; found \[config\]"):
-        sweep.load(user)
+        plan.load(user)
     user = _write(tmp_path, '[sweep]\nname = "use"\ninclude = "missing.toml"\n', "use2.toml")
     with pytest.raises(ConfigError, match="sweep.include: got 'missing.toml'; cannot read"):
-        sweep.load(user)
+        plan.load(user)
 
 
 @pytest.mark.slow

@@ -19,14 +19,20 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, transpose
 from smojax.controllers._taskref import task_reference
+from smojax.controllers.protocol import Context, Controller, Measurements
 
 N_MF = 5  # memberships per joint angle: 25 rules per robot
 VARIANTS = ("default",)
 _CENTERS = jnp.linspace(-jnp.pi, jnp.pi, N_MF)
 
 
+@leaf_rules(
+    lam=POSITIVE, Kd=POSITIVE, Kp=POSITIVE, gamma=NONNEG, sigma=NONNEG, k_r=NONNEG, phi=POSITIVE,
+    width=POSITIVE, rho=NONNEG,
+)
 class AFCGains(NamedTuple):
     """AFC gains; per-robot leaves (2,).
 
@@ -63,14 +69,14 @@ def basis(q: Array, width) -> Array:
     return w / jnp.sum(w)
 
 
-def init(q0: Array, variant: str) -> Array:
+def init(g: AFCGains, m: Measurements, ctx: Context) -> Array:
     """Weights W (2 robots, 2 joints, N_MF**2 rules), zero."""
-    if variant not in VARIANTS:
-        raise ValueError(f"afc variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
-    return jnp.zeros(q0.shape + (N_MF * N_MF,), q0.dtype)
+    if ctx.variant not in VARIANTS:
+        raise ValueError(f"afc variant: got {ctx.variant!r}; allowed: {', '.join(VARIANTS)}")
+    return jnp.zeros(m.q.shape + (N_MF * N_MF,), m.q.dtype)
 
 
-def torque(g: AFCGains, m, W: Array, variant: str) -> tuple[Array, Array]:
+def torque(g: AFCGains, m: Measurements, W: Array, ctx: Context) -> tuple[Array, Array]:
     """AFC torque (2, 2) and dW/dt."""
     ref = task_reference(m.x, m.qd, m.jbar, m.jbar_dot, g.lam, g.rho)
     xi = jax.vmap(basis, in_axes=(0, None))(m.q, g.width)  # (2, R)
@@ -79,3 +85,15 @@ def torque(g: AFCGains, m, W: Array, variant: str) -> tuple[Array, Array]:
     tau = tau + matvec(transpose(m.jbar), g.Kp[:, None] * ref.eps)
     dW = -g.gamma[:, None, None] * (ref.s[:, :, None] * xi[:, None, :] + g.sigma[:, None, None] * W)
     return tau, dW
+
+
+CONTROLLER = Controller(
+    name="afc",
+    default_gains=default_gains,
+    init=init,
+    torque=torque,
+    variants=VARIANTS,
+    space="task",
+    label="AFC",
+    description="adaptive fuzzy baseline, 25 rules, sigma-modification (a reconstruction, docs/baselines.md)",
+)

@@ -23,8 +23,10 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, transpose
 from smojax.controllers._taskref import task_reference
+from smojax.controllers.protocol import Context, Controller, Measurements
 from smojax.physics.model import (
     dynamic_parameters_ext,
     dynamic_regressor,
@@ -38,6 +40,10 @@ from smojax.physics.robots import with_link_lengths
 VARIANTS = ("default", "bias")
 
 
+@leaf_rules(
+    lam=POSITIVE, Kd=POSITIVE, Kp=POSITIVE, gamma_d=NONNEG, gamma_k=NONNEG, gamma_b=NONNEG,
+    rho=NONNEG,
+)
 class NACGains(NamedTuple):
     """NAC gains; per-robot leaves (2,).
 
@@ -70,17 +76,18 @@ def default_gains() -> NACGains:
     return NACGains(f(3.0), f(20.0), f(100.0), f(5.0), f(0.01), f(20.0), jnp.asarray(1e-3))
 
 
-def init(robot, nominal, variant: str) -> NACState:
+def init(g: NACGains, m: Measurements, ctx: Context) -> NACState:
     """Nominal estimates: Table 1 dynamics, the nominal link lengths."""
-    if variant not in VARIANTS:
-        raise ValueError(f"nac variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
-    theta_d = jax.vmap(dynamic_parameters_ext)(robot)
-    theta_k = jnp.stack([nominal.l1, nominal.l2], axis=-1)
+    if ctx.variant not in VARIANTS:
+        raise ValueError(f"nac variant: got {ctx.variant!r}; allowed: {', '.join(VARIANTS)}")
+    theta_d = jax.vmap(dynamic_parameters_ext)(ctx.robot)
+    theta_k = jnp.stack([ctx.nominal.l1, ctx.nominal.l2], axis=-1)
     return NACState(theta_d, theta_k, jnp.zeros_like(theta_k))
 
 
-def torque(g: NACGains, robot, m, st: NACState, variant: str) -> tuple[Array, NACState]:
+def torque(g: NACGains, m: Measurements, st: NACState, ctx: Context) -> tuple[Array, NACState]:
     """NAC torque (2, 2) and the estimates' time derivatives."""
+    robot, variant = ctx.robot, ctx.variant
     est = with_link_lengths(robot, st.theta_k[:, 0], st.theta_k[:, 1])
     jh = jax.vmap(jacobian)(est, m.q)
     jh_dot = jax.vmap(jacobian_dot)(est, m.q, m.qd)
@@ -95,6 +102,18 @@ def torque(g: NACGains, robot, m, st: NACState, variant: str) -> tuple[Array, NA
     d_theta_k = g.gamma_k[:, None] * jnp.einsum("rjp,rj->rp", Yk, spring)
     d_bias = -use_bias * g.gamma_b[:, None] * ref.s
     return tau, NACState(d_theta_d, d_theta_k, d_bias)
+
+
+CONTROLLER = Controller(
+    name="nac",
+    default_gains=default_gains,
+    init=init,
+    torque=torque,
+    variants=VARIANTS,
+    space="task",
+    label="NAC",
+    description="adaptive-Jacobian, passivity-based baseline (a reconstruction, docs/baselines.md)",
+)
 
 
 def lyapunov(g: NACGains, robot, q, qd, x, st: NACState, theta_true: Array) -> Array:

@@ -16,12 +16,15 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, other, transpose
+from smojax.controllers.protocol import Context, Controller, Measurements
 from smojax.physics.model import gravity
 
 VARIANTS = ("task", "joint")
 
 
+@leaf_rules(Kp=NONNEG, Kp_joint=NONNEG, Kd=POSITIVE)
 class PDGains(NamedTuple):
     """P+d gains; per-robot leaves (2,): ``Kp`` task spring [N/m], ``Kp_joint`` [N m/rad], ``Kd`` [N m s/rad]."""
 
@@ -35,13 +38,25 @@ def default_gains() -> PDGains:
     return PDGains(jnp.full(2, 1000.0), jnp.full(2, 50.0), jnp.full(2, 50.0))
 
 
-def torque(g: PDGains, robot, m, variant: str) -> Array:
-    """P+d torque (2, 2)."""
-    g_nom = jax.vmap(gravity)(robot, m.q)
+def torque(g: PDGains, m: Measurements, z: Array, ctx: Context) -> tuple[Array, Array]:
+    """P+d torque (2, 2); the controller is stateless (``dz = 0``)."""
+    variant = ctx.variant
+    g_nom = jax.vmap(gravity)(ctx.robot, m.q)
     if variant == "task":
         spring = matvec(transpose(m.jbar), g.Kp[:, None] * (other(m.x) - m.x))
     elif variant == "joint":
         spring = g.Kp_joint[:, None] * (other(m.q) - m.q)
     else:
         raise ValueError(f"pd variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
-    return spring - g.Kd[:, None] * m.qd + g_nom
+    return spring - g.Kd[:, None] * m.qd + g_nom, jnp.zeros_like(z)
+
+
+CONTROLLER = Controller(
+    name="pd",
+    default_gains=default_gains,
+    torque=torque,
+    variants=VARIANTS,
+    space={"task": "task", "joint": "joint"},
+    label="P+d",
+    description="passivity-based P+d coordination with gravity compensation, no observers",
+)

@@ -35,12 +35,14 @@ import jax.numpy as jnp
 
 from smojax._math import phi, phi_and_prime, spow
 from smojax._types import Array
+from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, other
-from smojax.engine.state import Measurements
+from smojax.controllers.protocol import Context, Controller, Measurements
 
 VARIANTS = ("passive", "feedforward", "printed")
 
 
+@leaf_rules(k1=POSITIVE, k2=NONNEG, k3=POSITIVE, sigma2=EXPONENT, lam=POSITIVE, Tf=POSITIVE)
 class JointGains(NamedTuple):
     """Joint-space controller gains; per-robot leaves have shape (2,).
 
@@ -71,19 +73,20 @@ def _printed_qhat(g: JointGains, m: Measurements) -> Array:
     return ((k2 + 1.0) * m.qd - other(m.qd) - k1 * phi(e, g.sigma2, g.lam)) / k2
 
 
-def init(g: JointGains, m: Measurements, variant: str) -> Array:
+def init(g: JointGains, m: Measurements, ctx: Context) -> Array:
     """Controller state: the derivative-filter state (2, 2) (used by ``"printed"``)."""
-    if variant == "printed":
+    if ctx.variant == "printed":
         return _printed_qhat(g, m)
     return jnp.zeros_like(m.q)
 
 
-def torque(g: JointGains, m: Measurements, z: Array, variant: str) -> tuple[Array, Array]:
+def torque(g: JointGains, m: Measurements, z: Array, ctx: Context) -> tuple[Array, Array]:
     """Control torque without ``Theta_r`` and the controller-state derivative.
 
     Returns:
       ``(tau, dz/dt)``, both (2, 2).
     """
+    variant = ctx.variant
     e = other(m.q) - m.q
     ed = other(m.qd) - m.qd
     k1, k2, k3 = g.k1[:, None], g.k2[:, None], g.k3[:, None]
@@ -103,3 +106,17 @@ def torque(g: JointGains, m: Measurements, z: Array, variant: str) -> tuple[Arra
     s = qhat - m.qd
     tau = matvec(m.H, qhat_dot) + matvec(m.C, qhat) + k3 * spow(s, g.sigma2) + spring
     return tau, dz
+
+
+CONTROLLER = Controller(
+    name="smobc_joint",
+    key="joint",
+    default_gains=paper_gains,
+    init=init,
+    torque=torque,
+    variants=VARIANTS,
+    space="joint",
+    adds_observer=True,
+    label="SMOBC",
+    description="joint-space SMOBC, eqs. (19)-(24)",
+)

@@ -37,13 +37,15 @@ import jax.numpy as jnp
 
 from smojax._math import phi_and_prime, spow, ssign
 from smojax._types import Array
+from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import dls_inverse, inv_dot, matvec, other, transpose
 from smojax.physics.observers import KinObsGains
-from smojax.engine.state import Measurements
+from smojax.controllers.protocol import Context, Controller, Measurements
 
 VARIANTS = ("passive", "mutual", "printed")
 
 
+@leaf_rules(k4c=POSITIVE, k5=POSITIVE, k6=NONNEG, sigma4=EXPONENT, lam=POSITIVE, rho=NONNEG, Tf=POSITIVE)
 class TaskGains(NamedTuple):
     """Task-space controller gains; per-robot leaves have shape (2,).
 
@@ -96,19 +98,18 @@ def _reference(g: TaskGains, kobs: KinObsGains, m: Measurements, variant: str, e
     return eps, jinv, w, k, php
 
 
-def init(g: TaskGains, kobs: KinObsGains, m: Measurements, variant: str, exact_sign: bool = False) -> Array:
+def init(g: TaskGains, m: Measurements, ctx: Context) -> Array:
     """Controller state: the derivative-filter state (2, 2) (used by the filtered variants)."""
-    if variant in ("passive", "mutual"):
+    if ctx.variant in ("passive", "mutual"):
         return jnp.zeros_like(m.q)
-    _, jinv, w, _, _ = _reference(g, kobs, m, variant, exact_sign)
+    _, jinv, w, _, _ = _reference(g, ctx.kobs, m, ctx.variant, ctx.exact_sign)
     return matvec(jinv, w)
 
 
-def torque(
-    g: TaskGains, kobs: KinObsGains, m: Measurements, z: Array, variant: str, exact_sign: bool = False
-) -> tuple[Array, Array]:
+def torque(g: TaskGains, m: Measurements, z: Array, ctx: Context) -> tuple[Array, Array]:
     """Control torque without ``Theta_r`` and the controller-state derivative, (2, 2) each."""
-    eps, jinv, w, k, php = _reference(g, kobs, m, variant, exact_sign)
+    variant = ctx.variant
+    eps, jinv, w, k, php = _reference(g, ctx.kobs, m, variant, ctx.exact_sign)
     qhat = matvec(jinv, w)
     dz = jnp.zeros_like(z)
     if variant in ("passive", "mutual"):
@@ -124,3 +125,18 @@ def torque(
         spring = g.k6[:, None] * matvec(transpose(m.jbar), eps)
     tau = -g.k5[:, None] * spow(S, g.sigma4) + matvec(m.H, qhat_dot) + matvec(m.C, qhat) + spring
     return tau, dz
+
+
+CONTROLLER = Controller(
+    name="smobc_task",
+    key="task",
+    default_gains=default_gains,
+    init=init,
+    torque=torque,
+    variants=VARIANTS,
+    space="task",
+    adds_observer=True,
+    kinematic_observer=True,
+    label="SMOBC",
+    description="task-space SMOBC with the kinematic observer, eqs. (46)-(51)",
+)

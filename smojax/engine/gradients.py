@@ -37,29 +37,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from smojax._types import Array, cast_tree
-from smojax.engine.metrics import Metrics, finalize
-from smojax.engine.metrics import init as metrics_init
+from smojax._types import Array
+from smojax.engine import paths
+from smojax.engine.metrics import DIFFERENTIABLE, Metrics
 from smojax.engine.params import Params, SimConfig
-from smojax.engine.step import initial_carry, make_step
+from smojax.engine.simulate import run
 
 TRANSFORMS = ("log", "softplus", "sigmoid")
 MODES = ("auto", "forward", "reverse")
 RISKS = ("mean", "cvar")
 FORWARD_MAX = 16
-DIFFERENTIABLE = (
-    "iae_task_mm_s",
-    "itae_task_mm_s2",
-    "iae_joint_rad_s",
-    "itae_joint_rad_s2",
-    "t_out_smooth_s",
-    "tv_smooth_Nm",
-    "effort_N2m2s",
-    "tau_peak_Nm",
-    "obs_err_mean_Nm",
-    "eps_d_mm",
-    "e_d_rad",
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,17 +87,16 @@ def unconstrain(t: Trainable, v) -> float:
 
 
 def get_leaf(p: Params, t: Trainable):
-    g, name = t.leaf.split(".")
-    x = jnp.asarray(getattr(getattr(p, g), name))
+    """The current value of trainable ``t`` (the indexed entries when ``t.index``)."""
+    x = jnp.asarray(paths.get_leaf(p, t.leaf))
     return x[t.index] if t.index else x
 
 
 def set_leaf(p: Params, t: Trainable, value) -> Params:
-    g, name = t.leaf.split(".")
-    group = getattr(p, g)
-    x = jnp.asarray(getattr(group, name))
+    """``p`` with trainable ``t`` set to ``value`` (broadcast over the leaf without an index)."""
+    x = jnp.asarray(paths.get_leaf(p, t.leaf))
     x = x.at[t.index].set(value) if t.index else jnp.broadcast_to(value, x.shape).astype(x.dtype)
-    return p._replace(**{g: group._replace(**{name: x})})
+    return paths.set_leaf(p, t.leaf, x)
 
 
 def apply(p: Params, trainables: tuple[Trainable, ...], u: Array) -> Params:
@@ -125,40 +111,11 @@ def initial_u(p: Params, trainables: tuple[Trainable, ...]) -> np.ndarray:
     return np.array([unconstrain(t, np.ravel(np.asarray(get_leaf(p, t)))[0]) for t in trainables])
 
 
-def _segment(n: int) -> int:
-    return max(1, int(round(math.sqrt(n))))
-
-
-def _scan_checkpointed(body, carry, n: int):
-    """``lax.scan(body, carry, None, n)`` with the tape kept at O(sqrt(n)) carries."""
-    seg = _segment(n)
-    outer, rest = divmod(n, seg)
-
-    @jax.checkpoint
-    def block(c, _):
-        return jax.lax.scan(body, c, None, length=seg)[0], None
-
-    carry, _ = jax.lax.scan(block, carry, None, length=outer)
-    if rest:
-        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, None, length=rest)[0])(carry)
-    return carry
-
-
 def run_metrics_status(p: Params, cfg: SimConfig, remat: bool = False) -> tuple[Metrics, Array]:
-    """Metrics and status code of one run; ``remat=True`` checkpoints the scan for reverse mode."""
-    dtype = jnp.dtype(cfg.dtype)
-    p = cast_tree(p, dtype)
-    step = make_step(p, cfg)
-
-    def body(c, _):
-        return step(c, None)[0], None
-
-    carry = initial_carry(p, cfg, metrics_init(dtype))
-    if remat:
-        carry = _scan_checkpointed(body, carry, cfg.n_steps)
-    else:
-        carry, _ = jax.lax.scan(body, carry, None, length=cfg.n_steps)
-    return finalize(carry[2], cfg.dt, cfg.space), carry[3]
+    """Metrics and status code of one run (the one run core); ``remat=True`` checkpoints the scan."""
+    cfg = dataclasses.replace(cfg, save_every=None) if cfg.save_every is not None else cfg
+    r = run(p, cfg, remat=remat)
+    return r.metrics, r.status
 
 
 def run_metrics(p: Params, cfg: SimConfig, remat: bool = False) -> Metrics:

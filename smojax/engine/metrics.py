@@ -26,9 +26,14 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.engine.state import Diagnostics
 
 
+@leaf_rules(
+    task_abs_mm=POSITIVE, joint_abs_rad=POSITIVE, rel=NONNEG, t_obs=NONNEG, qd_max=POSITIVE,
+    smooth_mm=POSITIVE, smooth_rad=POSITIVE, tv_eps=POSITIVE,
+)
 class Bands(NamedTuple):
     """Metric settings (array leaves, sweepable).
 
@@ -124,6 +129,58 @@ class Metrics(NamedTuple):
     t_out_smooth_s: Array
     tv_smooth_Nm: Array
     tau_peak_Nm: Array
+
+
+class MetricInfo(NamedTuple):
+    """What a metric is: its ``units`` (CF/UDUNITS spelling), ``long_name`` and whether it is
+    ``differentiable`` in the parameters (usable in tuning objectives and constraints)."""
+
+    units: str
+    long_name: str
+    differentiable: bool
+
+
+# One entry per field of Metrics (a test checks they match), in the same order.
+METRICS: dict[str, MetricInfo] = {
+    "eps_d_mm": MetricInfo("mm", "whole-run mean task error |X_b - X_a|, eq. (71)", True),
+    "eps_d_x_mm": MetricInfo("mm", "whole-run mean |x error|, eq. (71)", True),
+    "eps_d_y_mm": MetricInfo("mm", "whole-run mean |y error|, eq. (71)", True),
+    "eps_ss_mm": MetricInfo("mm", "mean task error after settling", False),
+    "eps_ss_x_mm": MetricInfo("mm", "mean |x error| after settling", False),
+    "eps_ss_y_mm": MetricInfo("mm", "mean |y error| after settling", False),
+    "eps_final_mm": MetricInfo("mm", "final task error", True),
+    "eps_peak_mm": MetricInfo("mm", "peak task error", False),
+    "iae_task_mm_s": MetricInfo("mm s", "integral of the absolute task error", True),
+    "itae_task_mm_s2": MetricInfo("mm s2", "integral of time times the absolute task error", True),
+    "t_settle_task_s": MetricInfo("s", "task-space settling time", False),
+    "e_d_rad": MetricInfo("rad", "whole-run mean joint error |q_b - q_a|", True),
+    "e_ss_rad": MetricInfo("rad", "mean joint error after settling", False),
+    "e_final_rad": MetricInfo("rad", "final joint error", True),
+    "e_peak_rad": MetricInfo("rad", "peak joint error", False),
+    "iae_joint_rad_s": MetricInfo("rad s", "integral of the absolute joint error", True),
+    "itae_joint_rad_s2": MetricInfo("rad s2", "integral of time times the absolute joint error", True),
+    "t_settle_joint_s": MetricInfo("s", "joint-space settling time", False),
+    "t_settle_s": MetricInfo("s", "settling time in the controller's space", False),
+    "obs_err_mean_Nm": MetricInfo("N m", "mean dynamics-observer error |Theta_r - Theta| after t_obs", True),
+    "obs_err_max_Nm": MetricInfo("N m", "largest dynamics-observer error after t_obs", False),
+    "xtilde_mean_mm": MetricInfo("mm", "mean kinematic-observer error |Xhat - X| after t_obs", True),
+    "xtilde_max_mm": MetricInfo("mm", "largest kinematic-observer error after t_obs", False),
+    "effort_N2m2s": MetricInfo("N2 m2 s", "control effort, integral of |tau|^2", True),
+    "tv_tau_Nm": MetricInfo("N m", "total variation of the torque (chattering)", False),
+    "t_out_smooth_s": MetricInfo("s", "smoothed time outside the settling band (differentiable surrogate)", True),
+    "tv_smooth_Nm": MetricInfo("N m", "smoothed total variation of the torque (differentiable surrogate)", True),
+    "tau_peak_Nm": MetricInfo("N m", "peak absolute torque", True),
+}
+
+DIFFERENTIABLE: tuple[str, ...] = tuple(k for k, v in METRICS.items() if v.differentiable)
+
+
+def label(name: str) -> str:
+    """An axis label for metric ``name``: its long name and units, e.g. ``settling time [s]``."""
+    info = METRICS.get(name)
+    if info is None:
+        return name
+    return f"{info.long_name} [{info.units}]" if info.units else info.long_name
 
 
 def _err_init(dtype) -> ErrAcc:

@@ -12,12 +12,14 @@ import dataclasses
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from smojax._types import DTYPES, Array
-from smojax.physics.channel import Impairments, no_impairments
-from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
+from smojax._rules import FREE, leaf_rules
+from smojax.controllers import get_controller, registered
 from smojax.engine.metrics import Bands, default_bands
+from smojax.physics.channel import Impairments, no_impairments
 from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS
 from smojax.physics.observers import KinObsGains, SMOGains, default_kobs_gains, paper_smo_gains
 from smojax.physics.robots import Robot, paper_robots, stack_pair
@@ -32,17 +34,75 @@ from smojax.physics.uncertainty import (
     no_wall,
 )
 
-CONTROLLERS = {
-    "smobc_joint": smobc_joint.VARIANTS,
-    "smobc_task": smobc_task.VARIANTS,
-    "nac": nac.VARIANTS,
-    "afc": afc.VARIANTS,
-    "pd": pd.VARIANTS,
-}
 INTEGRATORS = ("euler", "rk4", "semi_implicit")
 SIGNS = ("smooth", "exact")
 
 
+@jax.tree_util.register_pytree_node_class
+class GainSet:
+    """The gains of every registered controller, one NamedTuple per controller key.
+
+    A PyTree whose children are the gains in registration order (keys are static);
+    read with attribute access (``p.gains.task.k4c``), change with :meth:`replace`.
+    """
+
+    __slots__ = ("_keys", "_values")
+
+    def __init__(self, items):
+        items = dict(items)
+        object.__setattr__(self, "_keys", tuple(items))
+        object.__setattr__(self, "_values", tuple(items.values()))
+
+    def __getattr__(self, key):
+        try:
+            return self._values[self._keys.index(key)]
+        except ValueError:
+            raise AttributeError(
+                f"GainSet has no gains {key!r}; present: {', '.join(self._keys)} (a controller registered after "
+                "these parameters were built needs new ones: default_params() or scenario())"
+            ) from None
+
+    def __setattr__(self, key, value):
+        raise AttributeError("GainSet is immutable; use .replace(key=gains)")
+
+    def keys(self) -> tuple[str, ...]:
+        return self._keys
+
+    def items(self):
+        return tuple(zip(self._keys, self._values))
+
+    def replace(self, **kw) -> "GainSet":
+        """A copy with the gains of the given keys replaced."""
+        bad = [k for k in kw if k not in self._keys]
+        if bad:
+            raise AttributeError(f"GainSet has no gains {bad[0]!r}; present: {', '.join(self._keys)}")
+        return GainSet({k: kw.get(k, v) for k, v in self.items()})
+
+    def __contains__(self, key):
+        return key in self._keys
+
+    def __repr__(self):
+        return "GainSet(" + ", ".join(f"{k}={v!r}" for k, v in self.items()) + ")"
+
+    def __eq__(self, other):
+        return isinstance(other, GainSet) and self._keys == other._keys and self._values == other._values
+
+    __hash__ = None
+
+    def tree_flatten(self):
+        return self._values, self._keys
+
+    @classmethod
+    def tree_unflatten(cls, keys, values):
+        return cls(zip(keys, values))
+
+
+def default_gains() -> GainSet:
+    """Every registered controller's default gains."""
+    return GainSet({c.key: c.default_gains() for c in registered()})
+
+
+@leaf_rules(q0=FREE, qd0=FREE)
 class InitialState(NamedTuple):
     """Initial joint positions [rad] and velocities [rad/s], each (2, 2) = (robot, joint)."""
 
@@ -58,10 +118,11 @@ class Params(NamedTuple):
       unc: model uncertainty. theta: S1/S2 lumped-torque term.
       human: operator force on the local robot. wall: remote environment.
       smo: dynamics-observer gains. kobs: kinematic-observer gains.
-      joint: joint-space controller gains. task: task-space controller gains.
       init: initial state. bands: metric bands and divergence limit.
-      nac, afc, pd: gains of the baseline controllers (docs/baselines.md).
-      imp: channel, sensor and actuator impairments (:mod:`smojax.channel`).
+      imp: channel, sensor and actuator impairments (:mod:`smojax.physics.channel`).
+      gains: the gains of every registered controller (:class:`GainSet`), by key:
+        ``gains.joint`` (smobc_joint), ``gains.task`` (smobc_task), ``gains.nac``,
+        ``gains.afc``, ``gains.pd`` and those of user controllers (docs/extending.md).
     """
 
     robot: Robot
@@ -71,14 +132,10 @@ class Params(NamedTuple):
     wall: Wall
     smo: SMOGains
     kobs: KinObsGains
-    joint: smobc_joint.JointGains
-    task: smobc_task.TaskGains
     init: InitialState
     bands: Bands
-    nac: nac.NACGains
-    afc: afc.AFCGains
-    pd: pd.PDGains
     imp: Impairments
+    gains: GainSet
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +143,8 @@ class SimConfig:
     """Static configuration of a simulation (hashable; a change recompiles).
 
     Attributes:
-      controller: ``"smobc_joint"``, ``"smobc_task"`` or a baseline, ``"nac"``, ``"afc"``, ``"pd"``.
+      controller: a registered controller: ``"smobc_joint"``, ``"smobc_task"``, a baseline
+        (``"nac"``, ``"afc"``, ``"pd"``) or a user's (:func:`smojax.register_controller`).
       variant: controller variant (see the controller modules); ``None`` picks the
         controller's default (``"passive"`` for SMOBC).
       integrator: ``"semi_implicit"`` (default), ``"rk4"`` or ``"euler"``.
@@ -130,12 +188,14 @@ class SimConfig:
         def bad(field, value, allowed):
             raise ValueError(f"SimConfig.{field}: got {value!r}; allowed: {allowed}")
 
-        if self.controller not in CONTROLLERS:
-            bad("controller", self.controller, ", ".join(CONTROLLERS))
+        try:
+            ctrl = get_controller(self.controller)
+        except ValueError as e:
+            raise ValueError(f"SimConfig.{e}") from None
         if self.variant is None:
-            object.__setattr__(self, "variant", CONTROLLERS[self.controller][0])
-        if self.variant not in CONTROLLERS[self.controller]:
-            bad("variant", self.variant, f"for {self.controller}: " + ", ".join(CONTROLLERS[self.controller]))
+            object.__setattr__(self, "variant", ctrl.variants[0])
+        if self.variant not in ctrl.variants:
+            bad("variant", self.variant, f"for {self.controller}: " + ", ".join(ctrl.variants))
         if self.integrator not in INTEGRATORS:
             bad("integrator", self.integrator, ", ".join(INTEGRATORS))
         if not (isinstance(self.dt, (int, float)) and self.dt > 0 and math.isfinite(self.dt)):
@@ -186,19 +246,26 @@ class SimConfig:
         return int(round(self.horizon / self.dt))
 
     @property
+    def ctrl(self):
+        """The registered :class:`~smojax.controllers.protocol.Controller` record."""
+        return get_controller(self.controller)
+
+    @property
     def space(self) -> str:
         """``"joint"`` or ``"task"``: the space the controller regulates."""
-        joint = self.controller == "smobc_joint" or (self.controller == "pd" and self.variant == "joint")
-        return "joint" if joint else "task"
+        return self.ctrl.space_of(self.variant)
 
     @property
     def uses_observer(self) -> bool:
         """Whether the controller adds the dynamics observer's estimate (SMOBC) to its torque."""
-        return self.controller.startswith("smobc")
+        return self.ctrl.adds_observer
 
 
 def default_params() -> Params:
-    """Paper gains where printed, smojax's documented defaults elsewhere (zero initial state)."""
+    """Paper gains where printed, smojax's documented defaults elsewhere (zero initial state).
+
+    ``gains`` holds the defaults of every controller registered at the time of the call.
+    """
     local, remote = paper_robots()
     z = jnp.zeros((2, 2))
     return Params(
@@ -209,12 +276,8 @@ def default_params() -> Params:
         wall=no_wall(),
         smo=paper_smo_gains(),
         kobs=default_kobs_gains(),
-        joint=smobc_joint.paper_gains(),
-        task=smobc_task.default_gains(),
         init=InitialState(z, z),
         bands=default_bands(),
-        nac=nac.default_gains(),
-        afc=afc.default_gains(),
-        pd=pd.default_gains(),
         imp=no_impairments(),
+        gains=default_gains(),
     )

@@ -9,7 +9,8 @@ so a second call with new parameter values does not recompile.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+import math
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -48,16 +49,55 @@ class SimResult(NamedTuple):
     traj: Trajectory | None
 
 
-def _run(p: Params, cfg: SimConfig) -> SimResult:
+def _segment(n: int) -> int:
+    return max(1, int(round(math.sqrt(n))))
+
+
+def scan_checkpointed(body, carry, n: int):
+    """``lax.scan(body, carry, None, n)[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
+
+    An outer scan over rematerialised (``jax.checkpoint``) inner scans of about ``sqrt(n)`` steps.
+    """
+    seg = _segment(n)
+    outer, rest = divmod(n, seg)
+
+    @jax.checkpoint
+    def block(c, _):
+        return jax.lax.scan(body, c, None, length=seg)[0], None
+
+    carry, _ = jax.lax.scan(block, carry, None, length=outer)
+    if rest:
+        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, None, length=rest)[0])(carry)
+    return carry
+
+
+def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
+    """The one run core: one setting over the horizon (traceable; ``vmap`` it for a batch).
+
+    :func:`simulate`, :func:`simulate_batch`, the tuner's objectives
+    (:mod:`smojax.engine.gradients`) and the sweep executor all run through this function.
+
+    Args:
+      p: unbatched :class:`~smojax.engine.params.Params` (cast to ``cfg.dtype``).
+      cfg: static :class:`~smojax.engine.params.SimConfig`.
+      remat: checkpoint the scan in segments (reverse-mode gradients in O(sqrt(N)) memory);
+        only without trajectories (``cfg.save_every is None``).
+    """
     dtype = jnp.dtype(cfg.dtype)
     p = cast_tree(p, dtype)
     step = make_step(p, cfg)
     carry = initial_carry(p, cfg, metrics_init(dtype))
     k = cfg.save_every
     if k is None:
-        carry, _ = jax.lax.scan(lambda c, _: (step(c, None)[0], None), carry, None, length=cfg.n_steps)
+        body = lambda c, _: (step(c, None)[0], None)  # noqa: E731
+        if remat:
+            carry = scan_checkpointed(body, carry, cfg.n_steps)
+        else:
+            carry, _ = jax.lax.scan(body, carry, None, length=cfg.n_steps)
         traj = None
     else:
+        if remat:
+            raise ValueError("run: remat=True needs SimConfig.save_every = None (no trajectory)")
 
         def block(c, _):
             def inner(ci, i):
@@ -78,19 +118,32 @@ def _run(p: Params, cfg: SimConfig) -> SimResult:
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(cfg: SimConfig, batched: bool):
-    fn = functools.partial(_run, cfg=cfg)
+def _cached(cfg: SimConfig, batched: bool):
+    fn = functools.partial(run, cfg=cfg)
     if batched:
         fn = jax.vmap(fn)
     return jax.jit(fn)
+
+
+def compile(config: SimConfig, batched: bool = False) -> Callable[[Params], SimResult]:
+    """The jitted run of ``config``: ``f(params) -> SimResult`` (``vmap``-ped once when ``batched``).
+
+    Cached per static configuration, so asking twice (or calling the result with new
+    parameter values of the same shapes) does not recompile.
+
+    Raises:
+      ValueError: if ``config.dtype`` is float64 and JAX x64 is off.
+    """
+    resolve_dtype(config.dtype)
+    return _cached(config, bool(batched))
 
 
 def simulate(params: Params, config: SimConfig = SimConfig()) -> SimResult:
     """Simulate one setting.
 
     Args:
-      params: :class:`~smojax.params.Params` with unbatched leaves.
-      config: static :class:`~smojax.params.SimConfig`.
+      params: :class:`~smojax.engine.params.Params` with unbatched leaves.
+      config: static :class:`~smojax.engine.params.SimConfig`.
 
     Returns:
       :class:`SimResult` with scalar metrics.
@@ -98,8 +151,7 @@ def simulate(params: Params, config: SimConfig = SimConfig()) -> SimResult:
     Raises:
       ValueError: if ``config.dtype`` is float64 and JAX x64 is off.
     """
-    resolve_dtype(config.dtype)
-    return _compiled(config, False)(params)
+    return compile(config, False)(params)
 
 
 def simulate_batch(params: Params, config: SimConfig = SimConfig()) -> SimResult:
@@ -107,8 +159,7 @@ def simulate_batch(params: Params, config: SimConfig = SimConfig()) -> SimResult
 
     One ``jit(vmap(scan))``; a failing setting never affects the others.
     """
-    resolve_dtype(config.dtype)
-    return _compiled(config, True)(params)
+    return compile(config, True)(params)
 
 
 def broadcast_params(params: Params, batch: int) -> Params:

@@ -1,4 +1,7 @@
-"""The simulator's state, measurement and stiff-term PyTrees (shared by step and integrators).
+"""The simulator's state, stiff-term and diagnostics PyTrees (shared by step and integrators).
+
+The record a controller reads, :class:`~smojax.controllers.protocol.Measurements`, belongs
+to the controller protocol.
 
 All ``(2, 2)`` arrays are ``(robot, joint)`` or ``(robot, task coordinate)`` with the
 robot axis ordered ``[local, remote]``.
@@ -26,34 +29,6 @@ class State(NamedTuple):
     delta: Array
     xhat: Array
     ctrl: Any
-
-
-class Measurements(NamedTuple):
-    """What a controller may use at one instant (nominal model quantities only).
-
-    Attributes:
-      t: time [s]. q, qd: (2, 2). x: measured task positions [m], (2, 2).
-      H, C: nominal inertia and Coriolis matrices, (2, 2, 2).
-      jbar, jbar_dot: nominal Jacobian and its derivative, (2, 2, 2).
-      xhat_dot: kinematic-observer velocity estimate [m/s], (2, 2).
-      kin_inj: kinematic-observer injection (estimate of ``Delta J qd``) [m/s], (2, 2).
-      xtilde: ``Xhat - X`` [m], (2, 2). qd_norm: ``|qd_i|`` (2,).
-      f_sensed: sensed external task forces [N], (2, 2).
-    """
-
-    t: Array
-    q: Array
-    qd: Array
-    x: Array
-    H: Array
-    C: Array
-    jbar: Array
-    jbar_dot: Array
-    xhat_dot: Array
-    kin_inj: Array
-    xtilde: Array
-    qd_norm: Array
-    f_sensed: Array
 
 
 class Stiff(NamedTuple):

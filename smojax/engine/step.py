@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from smojax.physics import channel as chan
 from smojax._math import inv2
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
-from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
+from smojax.controllers.protocol import Context, Measurements
 from smojax.controllers._common import matvec, transpose
 from smojax.engine.integrators import INTEGRATORS
 from smojax.engine.metrics import Acc
@@ -30,7 +30,7 @@ from smojax.physics.model import coriolis_matrix, end_effector, gravity, jacobia
 from smojax.physics.observers import kobs_terms, smo_terms, smooth_norm
 from smojax.engine.params import Params, SimConfig
 from smojax.physics.robots import with_link_lengths
-from smojax.engine.state import Diagnostics, Measurements, State, Stiff
+from smojax.engine.state import Diagnostics, State, Stiff
 from smojax.physics.uncertainty import disturbance, human_force, theta_extra, wall_force
 
 _pair = jax.vmap  # single-robot model functions mapped over the robot axis
@@ -64,46 +64,34 @@ def _measure(t, x: State, p: Params, cfg: SimConfig):
     jbar_dot = _pair(jacobian_dot)(nom, x.q, x.qd)
     xtilde = x.xhat - X
     qd_norm = smooth_norm(x.qd)
-    if cfg.controller == "smobc_task":
+    if cfg.ctrl.kinematic_observer:
         inj, Gx = kobs_terms(p.kobs, xtilde, qd_norm, exact)
-    else:  # only task-space SMOBC uses the kinematic observer; elsewhere it is not run
+    else:  # only controllers that declare it (task-space SMOBC) run the kinematic observer
         inj, Gx = jnp.zeros_like(xtilde), jnp.zeros_like(xtilde)
     f_ext = jnp.stack([human_force(p.human, t), wall_force(p.wall, X[1], Xd[1])])
     m = Measurements(t, x.q, x.qd, X, H, C, jbar, jbar_dot, matvec(jbar, x.qd) + inj, inj, xtilde, qd_norm, f_ext)
     return m, J, Xd, Gx
 
 
+def _context(p: Params, cfg: SimConfig) -> Context:
+    return Context(cfg.variant, cfg.sign == "exact", p.robot, nominal_robot(p), p.kobs)
+
+
+def _gains(p: Params, cfg: SimConfig):
+    return getattr(p.gains, cfg.ctrl.key)
+
+
 def _controller(p: Params, m: Measurements, z, cfg: SimConfig):
-    exact = cfg.sign == "exact"
-    c = cfg.controller
-    if c == "smobc_joint":
-        return smobc_joint.torque(p.joint, m, z, cfg.variant)
-    if c == "smobc_task":
-        return smobc_task.torque(p.task, p.kobs, m, z, cfg.variant, exact)
-    if c == "nac":
-        return nac.torque(p.nac, p.robot, m, z, cfg.variant)
-    if c == "afc":
-        return afc.torque(p.afc, m, z, cfg.variant)
-    return pd.torque(p.pd, p.robot, m, cfg.variant), jnp.zeros_like(z)
+    """The registered controller's ``(tau, dz/dt)``."""
+    return cfg.ctrl.torque(_gains(p, cfg), m, z, _context(p, cfg))
 
 
 def init_state(p: Params, cfg: SimConfig) -> State:
-    """Initial state: plant at ``p.init``, ``delta(0) = qd(0)``, ``Xhat(0) = X(0)``."""
+    """Initial state: plant at ``p.init``, ``delta(0) = qd(0)``, ``Xhat(0) = X(0)``, the controller's ``init``."""
     q0, qd0 = p.init.q0, p.init.qd0
     x0 = State(q0, qd0, qd0, _pair(end_effector)(p.robot, q0), jnp.zeros_like(q0))
     m, _, _, _ = _measure(jnp.zeros((), q0.dtype), x0, p, cfg)
-    c = cfg.controller
-    if c == "smobc_joint":
-        z0 = smobc_joint.init(p.joint, m, cfg.variant)
-    elif c == "smobc_task":
-        z0 = smobc_task.init(p.task, p.kobs, m, cfg.variant, cfg.sign == "exact")
-    elif c == "nac":
-        z0 = nac.init(p.robot, nominal_robot(p), cfg.variant)
-    elif c == "afc":
-        z0 = afc.init(q0, cfg.variant)
-    else:
-        z0 = jnp.zeros_like(q0)
-    return x0._replace(ctrl=z0)
+    return x0._replace(ctrl=cfg.ctrl.init(_gains(p, cfg), m, _context(p, cfg)))
 
 
 def _controller_measurements(m: Measurements, p: Params, cfg: SimConfig, li) -> Measurements:

@@ -42,8 +42,13 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import NONNEG, POSITIVE, PROBABILITY, leaf_rules
 
 
+@leaf_rules(
+    delay=NONNEG, jitter_amp=NONNEG, jitter_freq=NONNEG, loss=PROBABILITY, noise_q=NONNEG,
+    noise_qd=NONNEG, quant_q=NONNEG, quant_qd=NONNEG, tau_max=POSITIVE, seed=NONNEG,
+)
 class Impairments(NamedTuple):
     """Channel, sensor and actuator impairments (array leaves; (2,) = per direction or robot).
 

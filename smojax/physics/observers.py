@@ -30,10 +30,12 @@ import jax.numpy as jnp
 
 from smojax._math import solve2, spow, spow_and_gain, ssign, ssign_gain
 from smojax._types import Array
+from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
 
 _GAIN_FLOOR = 1e-30  # floor of |x| inside frozen gains of power/sign terms
 
 
+@leaf_rules(K=POSITIVE, b1=POSITIVE, b2=POSITIVE, sigma1=EXPONENT, mu=POSITIVE)
 class SMOGains(NamedTuple):
     """Dynamics-observer gains (eqs. (17)-(18)); per-robot leaves have shape (2,).
 
@@ -49,6 +51,7 @@ class SMOGains(NamedTuple):
     mu: Array
 
 
+@leaf_rules(k4=POSITIVE, c4=NONNEG, sigma3=EXPONENT, mu=POSITIVE)
 class KinObsGains(NamedTuple):
     """Kinematic-observer gains (eq. (46)).
 

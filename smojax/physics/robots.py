@@ -14,8 +14,13 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import FREE, POSITIVE, leaf_rules
 
 
+@leaf_rules(
+    m1=POSITIVE, m2=POSITIVE, l1=POSITIVE, l2=POSITIVE, l3=POSITIVE, I1=POSITIVE, I2=POSITIVE,
+    eps1=FREE, eps2=FREE, grav=POSITIVE, base=FREE,
+)
 class Robot(NamedTuple):
     """Physical parameters of one planar 2-DOF arm (Table 1 of the paper).
 

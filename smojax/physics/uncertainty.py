@@ -26,8 +26,14 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from smojax._types import Array
+from smojax._rules import FREE, NONNEG, POSITIVE, RELATIVE, leaf_rules
 
 
+@leaf_rules(
+    rel_H=RELATIVE, rel_C=RELATIVE, viscous=NONNEG, coulomb=NONNEG, coulomb_vel=POSITIVE,
+    dist_amp=NONNEG, dist_freq=NONNEG, dist_phase=FREE, rel_l1=RELATIVE, rel_l2=RELATIVE,
+    rel_m=RELATIVE, rel_I=RELATIVE, rel_lc2=RELATIVE,
+)
 class Uncertainty(NamedTuple):
     """Per-robot model uncertainty (leading axis = robot).
 
@@ -62,6 +68,7 @@ class Uncertainty(NamedTuple):
     rel_lc2: Array = jnp.zeros(2)
 
 
+@leaf_rules(step_amp=FREE, step_time=FREE, sin_amp=FREE, sin_freq=FREE, sin_phase=FREE)
 class ThetaScenario(NamedTuple):
     """Extra lumped torque of Section 4.3 (S1 step and S2 sinusoid) [N m].
 
@@ -75,6 +82,7 @@ class ThetaScenario(NamedTuple):
     sin_phase: Array
 
 
+@leaf_rules(t_on=FREE, t_off=FREE, force=FREE)
 class HumanForce(NamedTuple):
     """Piecewise-constant operator force on the local end effector (Section 4.2).
 
@@ -88,6 +96,7 @@ class HumanForce(NamedTuple):
     force: Array
 
 
+@leaf_rules(enabled=FREE, normal=FREE, offset=FREE, stiffness=NONNEG, damping=NONNEG)
 class Wall(NamedTuple):
     """Spring-damper wall in the remote robot's environment (Theorem 3).
 

@@ -1,4 +1,4 @@
-"""Sweep files: TOML -> frozen, validated config objects (standard library only).
+"""Sweep files: TOML -> frozen, validated config objects (standard library and smojax._rules only).
 
 A sweep file has the sections ``[sweep]``, ``[config]``, ``[params]``, ``[[axes]]``,
 ``[metrics]``, ``[region]`` and ``[plot]`` (see ``sweeps/quickstart.toml`` for a
@@ -21,8 +21,12 @@ import re
 import tomllib
 from fractions import Fraction
 
+from smojax import _rules
+
 SECTIONS = ("sweep", "config", "params", "axes", "metrics", "region", "plot", "tune", "robustness")
-SWEEP_KEYS = ("name", "scenario", "chunk_size", "memory_budget_mb", "seed", "description", "include")
+SWEEP_KEYS = ("name", "scenario", "chunk_size", "memory_budget_mb", "seed", "description", "include", "plugins",
+              "max_settings")
+MAX_SETTINGS = 10**8  # default limit on a file's settings ([sweep] max_settings raises it)
 CONFIG_KEYS = (
     "controller",
     "variant",
@@ -55,20 +59,6 @@ REDUCERS = ("min", "median", "max", "mean")
 
 # Integrator stability limits measured at the paper's gains (docs/integrators.md), task space.
 STABLE_DT = {"euler": 5e-4, "rk4": 1e-3, "semi_implicit": 5e-3}
-
-_POSITIVE = re.compile(
-    r"^(smo\.(K|b1|b2|mu)|kobs\.(k4|mu)|joint\.(k1|k3|lam|Tf)|task\.(k4c|k5|lam|Tf)"
-    r"|robot\.(m1|m2|l1|l2|l3|I1|I2|grav)|bands\.(task_abs_mm|joint_abs_rad|qd_max)"
-    r"|unc\.coulomb_vel)$"
-)
-_NONNEG = re.compile(
-    r"^(kobs\.c4|joint\.k2|task\.(k6|rho)|unc\.(viscous|coulomb|dist_amp|dist_freq)|bands\.(rel|t_obs)"
-    r"|wall\.(stiffness|damping)|imp\.(delay|jitter_amp|jitter_freq|noise_q|noise_qd|quant_q|quant_qd|seed))$"
-)
-_PROBABILITY = re.compile(r"^imp\.loss$")
-_EXPONENT = re.compile(r"^(smo\.sigma1|kobs\.sigma3|joint\.sigma2|task\.sigma4)$")
-_RELATIVE = re.compile(r"^unc\.rel_(H|C|l1|l2|m|I|lc2)$")
-
 
 class ConfigError(ValueError):
     """A problem in a sweep file: ``file: key: got value; rule``."""
@@ -123,38 +113,36 @@ def parse_exponent(file, key, v) -> float:
     return float(x)
 
 
-def parse_path(file, key, path: str, leaf_shapes: dict) -> tuple[str, tuple[int, ...]]:
-    """Split ``"init.q0[0,1]"`` into ``("init.q0", (0, 1))`` and check it exists."""
+def parse_path(file, key, path: str, leaf_table: dict) -> tuple[str, tuple[int, ...]]:
+    """Split ``"init.q0[0,1]"`` into ``("init.q0", (0, 1))`` and check it exists.
+
+    Args:
+      leaf_table: ``{leaf path: (shape, rule, ...)}`` (see :func:`smojax.engine.paths.leaf_table`).
+    """
     if not isinstance(path, str):
         raise rule_error(file, key, path, "a leaf path is a string such as 'task.k4c' or 'init.q0[0,1]'")
     m = re.fullmatch(r"([A-Za-z_][\w.]*)(?:\[([\d\s,]+)\])?", path)
     if not m:
         raise rule_error(file, key, path, "a leaf path is a string such as 'task.k4c' or 'init.q0[0,1]'")
     base, idx = m.group(1), m.group(2)
-    if base not in leaf_shapes:
-        raise rule_error(file, key, path, f"unknown parameter{did_you_mean(base, leaf_shapes)}")
+    if base not in leaf_table:
+        raise rule_error(file, key, path, f"unknown parameter{did_you_mean(base, leaf_table)}")
     index = tuple(int(i) for i in idx.split(",")) if idx else ()
-    shape = leaf_shapes[base]
+    shape = leaf_table[base][0]
     if len(index) > len(shape) or any(i >= n for i, n in zip(index, shape)):
         raise rule_error(file, key, path, f"index out of range for a leaf of shape {shape}")
     return base, index
 
 
-def check_leaf_value(file, key, leaf: str, v):
-    """Validate one value for a leaf path by its rule (positive gains, exponents...)."""
-    if _EXPONENT.match(leaf):
+def check_leaf_value(file, key, leaf: str, v, leaf_table: dict):
+    """Validate one value for a leaf path by the rule its PyTree declares (:mod:`smojax._rules`)."""
+    rule = leaf_table[leaf][1]
+    if rule == _rules.EXPONENT:
         return parse_exponent(file, key, v)
     x = float(check_number(file, key, v))
-    if _POSITIVE.match(leaf) and x <= 0:
-        raise rule_error(file, key, v, f"{leaf} must be > 0")
-    if _NONNEG.match(leaf) and x < 0:
-        raise rule_error(file, key, v, f"{leaf} must be >= 0")
-    if _PROBABILITY.match(leaf) and not 0 <= x <= 1:
-        raise rule_error(file, key, v, f"{leaf} is a probability in [0, 1]")
-    if leaf == "imp.tau_max" and x <= 0:
-        raise rule_error(file, key, v, "imp.tau_max must be > 0 (omit it for no saturation)")
-    if _RELATIVE.match(leaf) and x <= -1:
-        raise rule_error(file, key, v, f"{leaf} is relative and must be > -1")
+    problem = _rules.violation(rule, x)
+    if problem:
+        raise rule_error(file, key, v, f"{leaf} {problem}")
     return x
 
 
@@ -224,7 +212,15 @@ class SweepSpec:
         return tuple(n for g, n in self.groups if g in st)
 
 
-def _axis_values(file, key, ax: dict, leaf: str, seed: int, axis_number: int):
+def _check_count(file, key, n, limit):
+    """``limit = (max settings, settings of the groups before this axis)``; checked before any value is made."""
+    most, before = limit
+    if n * before > most:
+        raise rule_error(file, key, n, f"{n:,} values make {n * before:,} settings with the axes before it, more than "
+                         f"the limit of {most:,} settings; shrink the grid, split the file, or raise [sweep] max_settings")
+
+
+def _axis_values(file, key, ax: dict, leaf: str, seed: int, axis_number: int, table: dict, limit: int):
     kinds = [k for k in AXIS_KINDS if k in ax]
     if len(kinds) != 1:
         raise rule_error(file, key, {k: ax[k] for k in kinds} or None,
@@ -235,13 +231,14 @@ def _axis_values(file, key, ax: dict, leaf: str, seed: int, axis_number: int):
     if kind == "values":
         if not isinstance(spec, list) or not spec:
             raise rule_error(file, f"{key}.values", spec, "a non-empty list")
-        vals = [check_leaf_value(file, f"{key}.values", leaf, v) for v in spec]
+        vals = [check_leaf_value(file, f"{key}.values", leaf, v, table) for v in spec]
     elif kind in ("linspace", "logspace"):
         if not (isinstance(spec, list) and len(spec) == 3):
             raise rule_error(file, f"{key}.{kind}", spec, f"{kind} = [start, stop, count]")
         a = check_number(file, f"{key}.{kind}", spec[0])
         b = check_number(file, f"{key}.{kind}", spec[1])
         n = check_number(file, f"{key}.{kind}", spec[2], positive=True, integer=True)
+        _check_count(file, f"{key}.{kind}", n, limit)
         if kind == "logspace":
             if a <= 0 or b <= 0:
                 raise rule_error(file, f"{key}.logspace", spec, "logspace endpoints must be > 0 (values, not exponents)")
@@ -249,15 +246,15 @@ def _axis_values(file, key, ax: dict, leaf: str, seed: int, axis_number: int):
             log = True
         else:
             vals = [a + (b - a) * i / (n - 1) if n > 1 else a for i in range(n)]
-        vals = [check_leaf_value(file, f"{key}.{kind}", leaf, v) for v in vals]
+        vals = [check_leaf_value(file, f"{key}.{kind}", leaf, v, table) for v in vals]
     else:
-        vals = _random_values(file, f"{key}.random", spec, seed, axis_number)
+        vals = _random_values(file, f"{key}.random", spec, seed, axis_number, limit)
         log = spec.get("dist") in ("loguniform", "lognormal")
-        vals = [check_leaf_value(file, f"{key}.random", leaf, v) for v in vals]
+        vals = [check_leaf_value(file, f"{key}.random", leaf, v, table) for v in vals]
     return kind, tuple(float(v) for v in vals), log
 
 
-def _random_values(file, key, spec, seed, axis_number):
+def _random_values(file, key, spec, seed, axis_number, limit):
     import random
 
     if not isinstance(spec, dict):
@@ -268,6 +265,7 @@ def _random_values(file, key, spec, seed, axis_number):
     allowed = ("dist", "n") + DISTRIBUTIONS[dist]
     _check_keys(file, key, spec, allowed)
     n = check_number(file, f"{key}.n", spec.get("n"), positive=True, integer=True)
+    _check_count(file, f"{key}.n", n, limit)
     a_name, b_name = DISTRIBUTIONS[dist]
     a = check_number(file, f"{key}.{a_name}", spec.get(a_name))
     b = check_number(file, f"{key}.{b_name}", spec.get(b_name))
@@ -309,7 +307,7 @@ def load_sweep(path: str, leaf_shapes: dict, scenarios, metric_names, allowed_co
 
     Args:
       path: the TOML file.
-      leaf_shapes: ``{leaf path: shape}`` of the parameter PyTree (plus virtual leaves).
+      leaf_shapes: ``{leaf path: (shape, rule)}`` of the parameter PyTree (plus virtual leaves).
       scenarios: allowed base scenario names.
       metric_names: allowed metric names.
       allowed_config: ``{config key: tuple of allowed values}`` for the string-valued keys.
@@ -378,8 +376,12 @@ def _include(file: str, data: dict) -> tuple[dict, list[tuple[str, str]]]:
 def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_names, allowed_config) -> SweepSpec:
     """Validate an already-parsed TOML document (see :func:`load_sweep`)."""
     _check_keys(file, "", data, SECTIONS)
+    if not data:
+        raise ConfigError(f"{file}: the file is empty; a sweep file needs at least a [sweep] table or [[axes]] "
+                          "(see sweeps/quickstart.toml)")
     sw = data.get("sweep", {})
     _check_keys(file, "sweep", sw, SWEEP_KEYS)
+    limit = int(check_number(file, "sweep.max_settings", sw.get("max_settings", MAX_SETTINGS), positive=True, integer=True))
     name = sw.get("name", "sweep")
     if not isinstance(name, str) or not re.fullmatch(r"[\w.-]+", name):
         raise rule_error(file, "sweep.name", name, "letters, digits, '_', '-', '.'")
@@ -423,7 +425,7 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
         key = f"params.{k}"
         leaf, index = parse_path(file, key, k, leaf_shapes)
         vals = v if isinstance(v, list) else [v]
-        checked = [check_leaf_value(file, key, leaf, x) for x in vals]
+        checked = [check_leaf_value(file, key, leaf, x, leaf_shapes) for x in vals]
         params.append((leaf, index, checked if isinstance(v, list) else checked[0]))
 
     axes_raw = data.get("axes", [])
@@ -455,13 +457,19 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
         if static:
             kind, vals, log = "values", _static_values(file, key, ax, ck, allowed_config), False
         else:
-            kind, vals, log = _axis_values(file, key, ax, leaf, seed, i)
+            room = (limit, 1 if group in groups else math.prod(groups.values()))
+            kind, vals, log = _axis_values(file, key, ax, leaf, seed, i, leaf_shapes, room)
         if any(a.group == group and a.static != static for a in axes):
             raise rule_error(file, f"{key}.group", group, "a group cannot zip static (config.*) and array axes")
         if group in groups and groups[group] != len(vals):
             raise rule_error(file, f"{key}.group", group,
                        f"zipped axes of one group need equal lengths ({groups[group]} vs {len(vals)})")
         groups.setdefault(group, len(vals))
+        if math.prod(groups.values()) > limit:
+            shape = " x ".join(f"{g} {n:,}" for g, n in groups.items())
+            raise rule_error(file, key, f"{math.prod(groups.values()):,} settings ({shape})",
+                             f"more than the limit of {limit:,} settings; shrink the grid, split the file, "
+                             "or raise [sweep] max_settings")
         axes.append(Axis(ax["path"], leaf, index, aname, group, kind, vals, log, static))
 
     met = data.get("metrics", {})

@@ -14,6 +14,8 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
+from smojax.engine.metrics import label
+
 ROBOTS = ("local", "remote")
 COLORS = ("tab:blue", "tab:red")
 
@@ -181,27 +183,12 @@ def fig_scenarios(runs: dict, log: bool = False, band_mm: float = 1.0) -> plt.Fi
 
 # ----------------------------------------------------------------------------- region maps
 
-LABELS = {
-    "t_settle_s": "settling time [s]",
-    "t_settle_task_s": "task settling time [s]",
-    "t_settle_joint_s": "joint settling time [s]",
-    "eps_ss_mm": "steady-state error |eps| [mm]",
-    "eps_d_mm": "mean error |eps|, eq. (71) [mm]",
-    "eps_final_mm": "final error |eps| [mm]",
-    "eps_peak_mm": "peak error |eps| [mm]",
-    "e_ss_rad": "steady-state joint error [rad]",
-    "e_final_rad": "final joint error [rad]",
-    "obs_err_max_Nm": "max observer error after t_obs [N m]",
-    "tv_tau_Nm": "chattering: total variation of tau [N m]",
-    "effort_N2m2s": "control effort [N^2 m^2 s]",
-    "tau_peak_Nm": "peak |tau| [N m]",
-    "iae_task_mm_s": "IAE of |eps| [mm s]",
-}
 _REDUCE = {"min": np.nanmin, "max": np.nanmax, "median": np.nanmedian, "mean": np.nanmean}
 
 
 def metric_label(name: str) -> str:
-    return LABELS.get(name, name)
+    """Axis label of a metric from its declared long name and units (:data:`smojax.METRICS`)."""
+    return label(name)
 
 
 def _axis_coord(ds, dim):

@@ -40,7 +40,6 @@ TABLE_COLUMNS = (
     "eps_ss_y_mm",
     "t_settle_s",
 )
-CONTROLLER_LABEL = {"smobc_task": "SMOBC", "smobc_joint": "SMOBC", "nac": "NAC", "afc": "AFC", "pd": "P+d"}
 TABLE_CONTROLLERS = ("smobc_task", "nac", "afc", "pd")
 
 
@@ -65,7 +64,7 @@ def _row(scen: str, cfg, res) -> dict:
     m = res.metrics
     row = dict(
         scenario=scen,
-        controller=CONTROLLER_LABEL.get(cfg.controller, cfg.controller.upper()),
+        controller=cfg.ctrl.label,
         variant=cfg.variant,
         status=STATUS_NAMES[int(res.status)],
     )

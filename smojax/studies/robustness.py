@@ -32,9 +32,10 @@ import re
 
 import numpy as np
 
-from smojax.studies import sweep as sweepmod
+from smojax.studies import plan as sweepmod
 from smojax.studies.files import check_number, did_you_mean, rule_error
-from smojax.engine.params import CONTROLLERS
+from smojax._types import STATUS_OK
+from smojax.controllers import controllers
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
 _Z95 = 1.959963984540054
@@ -49,7 +50,7 @@ class Study:
     sample_dim: str
 
 
-def load(path: str) -> Study:
+def load(path: str, plugins: tuple[str, ...] = ()) -> Study:
     """Read and validate a robustness file (nothing is compiled).
 
     Raises:
@@ -72,8 +73,9 @@ def load(path: str) -> Study:
         if not isinstance(ctrls, list) or not ctrls:
             raise rule_error(file, "robustness.controllers", ctrls, "a non-empty list of controller names")
         for c in ctrls:
-            if c not in CONTROLLERS:
-                raise rule_error(file, "robustness.controllers", c, f"allowed: {', '.join(CONTROLLERS)}{did_you_mean(str(c), CONTROLLERS)}")
+            if c not in controllers():
+                raise rule_error(file, "robustness.controllers", c,
+                                 f"allowed: {', '.join(controllers())}{did_you_mean(str(c), controllers())}")
         if len(set(ctrls)) != len(ctrls):
             raise rule_error(file, "robustness.controllers", ctrls, "names must be unique")
         if "region" not in data:
@@ -99,7 +101,7 @@ def load(path: str) -> Study:
         found["controllers"], found["group"] = tuple(ctrls), next(iter(groups))
         return data
 
-    sw = sweepmod.load(path, edit)
+    sw = sweepmod.load(path, edit, plugins=plugins)
     return Study(sw, found["controllers"], found["worst"], found["bins"], found["group"])
 
 
@@ -159,8 +161,8 @@ def analyse(study: Study, ds) -> dict:
     for i, c in enumerate(study.controllers):
         sub = ds.isel(controller=i)
         status = sub["status"].values
-        ts = np.where(status == 0, sub["t_settle_s"].values, np.inf)
-        err = np.where(status == 0, sub[region.err_metric].values, np.inf)
+        ts = np.where(status == STATUS_OK, sub["t_settle_s"].values, np.inf)
+        err = np.where(status == STATUS_OK, sub[region.err_metric].values, np.inf)
         err = np.where(np.isnan(err), np.inf, err)
         ok = (ts <= region.t_max_s) & (err <= region.err_max)
         succ_by[c] = ok

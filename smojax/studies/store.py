@@ -18,7 +18,9 @@ import numpy as np
 
 from smojax._types import STATUS_NAMES
 from smojax.studies.files import ConfigError
-from smojax.studies.sweep import Sweep, chunk_path, setting_values, write_json_atomic
+from smojax.engine.metrics import METRICS
+from smojax.studies.chunks import chunk_path, load_chunks, write_json_atomic
+from smojax.studies.plan import Sweep, setting_values
 
 DATASET = "results.nc"
 TABLE = "results.csv"
@@ -32,19 +34,6 @@ def _versions() -> dict:
 
     return {"smojax": smojax.__version__, "jax": jax.__version__, "numpy": np.__version__,
             "xarray": xarray.__version__, "python": platform.python_version()}
-
-
-def load_chunks(out: str, n_chunks: int) -> dict[str, np.ndarray]:
-    """Concatenate the chunk files ``0 .. n_chunks-1`` in order."""
-    parts = []
-    for c in range(n_chunks):
-        with np.load(chunk_path(out, c)) as z:
-            parts.append({k: z[k] for k in z.files})
-    keys = [k for k in parts[0] if k != "traj.t"]
-    merged = {k: np.concatenate([p[k] for p in parts]) for k in keys}
-    if "traj.t" in parts[0]:
-        merged["traj.t"] = parts[0]["traj.t"]
-    return merged
 
 
 def assemble(sw: Sweep, out: str, man: dict):
@@ -65,10 +54,12 @@ def assemble(sw: Sweep, out: str, man: dict):
         coords[ax.name] = ((ax.group,), vals, {"path": ax.path, "kind": ax.kind, "log": int(ax.log)})
     variables = {}
     for k in spec.keep:
-        variables[k] = (dims, data[f"metric.{k}"].reshape(shape), {"units": k.rsplit("_", 1)[-1] if "_" in k else ""})
+        info = METRICS[k]
+        variables[k] = (dims, data[f"metric.{k}"].reshape(shape), {"units": info.units, "long_name": info.long_name})
     variables["status"] = (dims, data["status"].reshape(shape).astype(np.int32),
-                           {"flag_values": "0 1 2", "flag_meanings": "ok nonfinite diverged"})
-    variables["t_fail"] = (dims, data["t_fail"].reshape(shape), {"units": "s"})
+                           {"flag_values": " ".join(map(str, STATUS_NAMES)),
+                            "flag_meanings": " ".join(STATUS_NAMES.values()), "long_name": "per-setting status"})
+    variables["t_fail"] = (dims, data["t_fail"].reshape(shape), {"units": "s", "long_name": "time of failure (inf when ok)"})
     if "traj.eps" in data:
         t = data["traj.t"]
         variables["traj_eps_m"] = (dims + ["time", "coord"], data["traj.eps"].reshape(shape + data["traj.eps"].shape[1:]))

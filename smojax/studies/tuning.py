@@ -44,17 +44,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.studies import sweep as sweepmod
+from smojax.studies import plan as sweepmod
 from smojax.engine import gradients as tune
+from smojax._rules import EXPONENT
+from smojax.controllers import registered
 from smojax.studies.files import ConfigError, check_number, did_you_mean, parse_path, rule_error
 from smojax.engine.simulate import simulate
-from smojax.engine.gradients import DIFFERENTIABLE, MODES, RISKS, Trainable
+from smojax.engine.gradients import MODES, RISKS, Trainable
+from smojax.engine.metrics import DIFFERENTIABLE
 
 TUNE_KEYS = ("steps", "restarts", "optimizer", "learning_rate", "clip", "schedule", "spread", "seed", "mode", "risk",
              "cvar_alpha", "objective", "constraints", "trainable", "validation", "round_exponents", "q_max",
              "random_search", "random_spread")
 TRAINABLE_KEYS = ("path", "transform", "lo", "hi")
-_EXPONENTS = ("smo.sigma1", "kobs.sigma3", "joint.sigma2", "task.sigma4")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,9 +170,11 @@ def parse_tune(file: str, tab, leaf_shapes: dict, swept: set, seed: int) -> Tune
         leaf, index = parse_path(file, f"{key}.path", t["path"], leaf_shapes)
         if leaf in swept:
             raise rule_error(file, f"{key}.path", t["path"], "is also a swept axis; a leaf is either trained or sampled")
-        if leaf in sweepmod.VIRTUAL_LEAVES or leaf.split(".")[0] not in ("smo", "kobs", "joint", "task", "nac", "afc", "pd"):
-            raise rule_error(file, f"{key}.path", t["path"], "trainable leaves are controller/observer gains: smo.*, kobs.*, joint.*, task.*, nac.*, afc.*, pd.*")
-        is_exp = leaf in _EXPONENTS
+        groups = ("smo", "kobs") + tuple(c.key for c in registered())
+        if leaf in sweepmod.VIRTUAL_LEAVES or leaf_shapes[leaf][2] not in groups:
+            raise rule_error(file, f"{key}.path", t["path"], "trainable leaves are controller/observer gains: "
+                             + ", ".join(f"{g}.*" for g in groups))
+        is_exp = leaf_shapes[leaf][1] == EXPONENT
         transform = t.get("transform", "sigmoid" if is_exp else "log")
         if transform not in tune.TRANSFORMS:
             raise rule_error(file, f"{key}.transform", transform, f"allowed: {', '.join(tune.TRANSFORMS)}")
@@ -202,13 +206,13 @@ class TuneJob:
     held_out: bool  # False when the file has no random axes (validation == training)
 
 
-def load(path: str) -> TuneJob:
+def load(path: str, plugins: tuple[str, ...] = ()) -> TuneJob:
     """Read and validate a tuning file (nothing is compiled).
 
     Raises:
       ConfigError: with the file, key, value and rule of the first problem found.
     """
-    sw = sweepmod.load(path)
+    sw = sweepmod.load(path, plugins=plugins)
     file = sw.spec.file
     if "tune" not in sw.spec.extra:
         raise ConfigError(f"{file}: tune: missing; a tuning file needs a [tune] section (see sweeps/tune_joint.toml)")
@@ -218,7 +222,7 @@ def load(path: str) -> TuneJob:
     if sw.config.save_every:
         raise ConfigError(f"{file}: config.save_every: got {sw.config.save_every}; not used when tuning")
     swept = {a.leaf for a in sw.spec.axes}
-    spec = parse_tune(file, sw.spec.extra["tune"], sweepmod.leaf_shapes(), swept, sw.spec.seed)
+    spec = parse_tune(file, sw.spec.extra["tune"], sweepmod.leaf_table(), swept, sw.spec.seed)
     random_axes = [a for a in sw.spec.axes if a.kind == "random"]
 
     def held_out(file, data):
@@ -249,12 +253,16 @@ def _values(job: TuneJob, u) -> dict[str, float]:
             for t in job.spec.trainables}
 
 
+def _is_exponent(leaf: str) -> bool:
+    return sweepmod.leaf_table()[leaf].rule == EXPONENT
+
+
 def _round_u(job: TuneJob, u) -> tuple[np.ndarray, dict]:
     """Exponent trainables moved to the nearest odd/odd fraction (others unchanged)."""
     u = np.array(u, dtype=float)
     fracs = {}
     for i, t in enumerate(job.spec.trainables):
-        if t.leaf in _EXPONENTS:
+        if _is_exponent(t.leaf):
             v = float(tune.constrain(t, jnp.asarray(u[i])))
             f = tune.nearest_odd_fraction(v, job.spec.q_max)
             lo, hi = (t.lo, t.hi) if t.transform == "sigmoid" else (0.0, 1.0)
@@ -347,7 +355,7 @@ def run(job: TuneJob, out: str, progress: bool = True) -> dict:
     u_best = res.u_best
     candidates = {"start": u0, "tuned": u_best}
     fracs = {}
-    if spec.round_exponents and any(t.leaf in _EXPONENTS for t in ts):
+    if spec.round_exponents and any(_is_exponent(t.leaf) for t in ts):
         candidates["tuned_odd"], fracs = _round_u(job, u_best)
     t_rs = 0.0
     if spec.random_search:

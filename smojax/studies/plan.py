@@ -1,60 +1,54 @@
-"""The sweep engine: a sweep file -> batched parameters -> chunked, sharded jit(vmap(scan)).
+"""Sweep plans: a sweep file -> the base setting, static configurations and batched parameters.
 
 Settings are numbered ``0 .. N-1`` in row-major order over the sweep's dimensions
-(one per axis group; zipped axes share one). The batch is cut into chunks of a
-fixed size (every chunk padded to that size, so one compilation serves all), each
-chunk is spread over all local devices along the batch axis, and its metrics and
-status are written atomically to ``DIR/chunks/chunk_NNNNN.npz``. ``resume`` skips
-chunks already on disk; ``shard = (i, n)`` runs chunks ``c`` with ``c % n == i`` so
-that array jobs or hosts split one sweep (join them with ``smojax merge``).
+(one per axis group; zipped axes share one); static (``config.*``) dimensions lead, so
+each compiled combination is one contiguous block. A chunk is a run of settings of one
+combination, padded to a fixed size so that one compilation serves all chunks.
+Nothing here compiles or runs the simulation.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import glob
 import hashlib
-import json
 import math
 import os
-import sys
-import time
-import warnings
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.studies import files as cfgmod
+from smojax._rules import FREE
 from smojax._types import DTYPES
-from smojax.studies.files import ConfigError, SweepSpec
-from smojax.engine.metrics import Metrics
-from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
-from smojax.engine.params import CONTROLLERS, INTEGRATORS, SIGNS, Params, SimConfig
+from smojax.controllers import controllers, registered
+from smojax.engine import paths
+from smojax.engine.metrics import METRICS
+from smojax.engine.params import INTEGRATORS, SIGNS, Params, SimConfig
+from smojax.engine.paths import LeafInfo, get_leaf, set_leaf
 from smojax.engine.scenarios import SCENARIOS, scenario
-from smojax.engine.simulate import simulate_batch
+from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
+from smojax.studies import files as cfgmod
+from smojax.studies.files import ConfigError, SweepSpec
+from smojax.studies.plugins import load_plugins
 
 VIRTUAL_LEAVES = {"init.x_a": (2,), "init.x_b": (2,)}  # task-space initial positions [m]
 _MARGIN = 1e-3  # required distance of an initial position from the reach boundary [m]
 
 
-def leaf_shapes() -> dict[str, tuple[int, ...]]:
-    """``{"group.leaf": shape}`` of every array leaf of :class:`~smojax.params.Params`."""
+def leaf_table() -> dict[str, LeafInfo]:
+    """``{"group.leaf": LeafInfo(shape, rule, group)}`` of every array leaf of the parameters
+    (every registered controller's gains included), plus the virtual task-space initial positions."""
     p, _ = scenario("s1")
-    out = {}
-    for group in Params._fields:
-        sub = getattr(p, group)
-        for leaf in sub._fields:
-            out[f"{group}.{leaf}"] = tuple(np.shape(getattr(sub, leaf)))
-    out.update(VIRTUAL_LEAVES)
+    out = paths.leaf_table(p)
+    out.update({k: LeafInfo(shape, FREE, "init") for k, shape in VIRTUAL_LEAVES.items()})
     return out
 
 
 def allowed_config() -> dict:
-    variants = sorted({v for vs in CONTROLLERS.values() for v in vs})
+    """``{config key: allowed values}`` for the string-valued keys (controllers from the registry)."""
+    variants = sorted({v for c in registered() for v in c.variants})
     return {
-        "controller": tuple(CONTROLLERS),
+        "controller": controllers(),
         "variant": tuple(variants),
         "integrator": INTEGRATORS,
         "coriolis": CORIOLIS_FORMS,
@@ -73,6 +67,7 @@ class Sweep:
     config: SimConfig
     warnings: tuple[str, ...]
     configs: tuple[SimConfig, ...] = ()  # one per static combination (row-major over static dims)
+    plugins: tuple[str, ...] = ()  # files of the plug-in modules imported for it
 
     @property
     def size(self) -> int:
@@ -96,16 +91,6 @@ def _to_numpy(tree):
     return jax.tree_util.tree_map(lambda x: np.array(x, dtype=np.float64 if np.issubdtype(np.asarray(x).dtype, np.floating) else None), tree)
 
 
-def _get(p: Params, leaf: str):
-    g, name = leaf.split(".")
-    return getattr(getattr(p, g), name)
-
-
-def _set(p: Params, leaf: str, value) -> Params:
-    g, name = leaf.split(".")
-    return p._replace(**{g: getattr(p, g)._replace(**{name: value})})
-
-
 def _apply(arr: np.ndarray, index: tuple, value, batched: bool) -> np.ndarray:
     """Write ``value`` into ``arr[index]`` (``arr[:, index]`` when batched), broadcasting."""
     arr = np.array(arr, copy=True)
@@ -123,20 +108,40 @@ def _end_effectors(robot, q) -> np.ndarray:
     return np.asarray(jax.vmap(end_effector)(robot, jnp.asarray(q)))
 
 
-def load(path: str, edit=None) -> Sweep:
+def _file_plugins(path: str) -> list:
+    """The ``[sweep] plugins`` list of a file (the file's own problems are reported later)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.loads(f.read().decode("utf-8", errors="replace"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return []
+    sw = data.get("sweep", {})
+    return sw.get("plugins", []) if isinstance(sw, dict) else []
+
+
+def load(path: str, edit=None, plugins: tuple[str, ...] = ()) -> Sweep:
     """Read, validate and resolve a sweep file (no compilation happens here).
+
+    The plug-in modules named by ``plugins`` (relative to the working directory) and by
+    the file's ``[sweep] plugins`` (relative to the file) are imported first, so that
+    their controllers, gains and rules are known to the validator.
 
     Args:
       path: the TOML file.
       edit: optional ``edit(file, data) -> data`` applied to the parsed TOML first
-        (see :func:`smojax.config.load_sweep`).
+        (see :func:`smojax.studies.files.load_sweep`).
+      plugins: extra plug-in modules (the CLI's ``--plugin``).
 
     Raises:
       ConfigError: with the file, key, value and rule of the first problem found.
     """
-    metric_names = Metrics._fields
-    spec = cfgmod.load_sweep(path, leaf_shapes(), SCENARIOS, metric_names, allowed_config(), edit)
-    return resolve(spec)
+    file = str(path)
+    found = load_plugins(file, "--plugin", list(plugins)) if plugins else ()
+    found += load_plugins(file, "sweep.plugins", _file_plugins(path), os.path.dirname(os.path.abspath(file)))
+    spec = cfgmod.load_sweep(path, leaf_table(), SCENARIOS, tuple(METRICS), allowed_config(), edit)
+    return dataclasses.replace(resolve(spec), plugins=tuple(dict.fromkeys(found)))
 
 
 _LINK_LEAVES = ("imp.delay", "imp.jitter_amp", "imp.loss")
@@ -191,7 +196,7 @@ def resolve(spec: SweepSpec) -> Sweep:
     for leaf, index, value in spec.params:
         if leaf in VIRTUAL_LEAVES:
             continue
-        base = _set(base, leaf, _apply(_get(base, leaf), index, value, batched=False))
+        base = set_leaf(base, leaf, _apply(get_leaf(base, leaf), index, value, batched=False))
     warn, configs = [], []
     static_axes = [a for a in spec.axes if a.static]
     combos = list(np.ndindex(*spec.static_shape)) if static_axes else [()]
@@ -278,7 +283,7 @@ def build_batch(sw: Sweep, rows: np.ndarray) -> Params:
     for ax in sw.spec.axes:
         if ax.leaf in VIRTUAL_LEAVES or ax.static:
             continue
-        batch = _set(batch, ax.leaf, _apply(_get(batch, ax.leaf), ax.index, values[ax.name], batched=True))
+        batch = set_leaf(batch, ax.leaf, _apply(get_leaf(batch, ax.leaf), ax.index, values[ax.name], batched=True))
     if _uses_x(sw):
         xs = _virtual_x(sw, rows, values)
         r = batch.robot
@@ -306,17 +311,6 @@ def default_chunk_size(sw: Sweep, n_devices: int) -> int:
     return int(math.ceil(size / n_devices) * n_devices)
 
 
-def _shard_batch(batch: Params, dtype):
-    devices = jax.devices()
-    batch = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else x, batch)
-    if len(devices) == 1:
-        return jax.device_put(batch, devices[0])
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(np.array(devices), ("batch",))
-    return jax.device_put(batch, NamedSharding(mesh, PartitionSpec("batch")))
-
-
 def chunk_rows(sw: Sweep, c: int, chunk_size: int) -> tuple[int, np.ndarray]:
     """The static combination and the setting numbers of chunk ``c``."""
     per = math.ceil(sw.combo_size / chunk_size)
@@ -324,142 +318,3 @@ def chunk_rows(sw: Sweep, c: int, chunk_size: int) -> tuple[int, np.ndarray]:
     lo = combo * sw.combo_size + k * chunk_size
     hi = min(lo + chunk_size, (combo + 1) * sw.combo_size)
     return combo, np.arange(lo, hi)
-
-
-def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0) -> dict[str, np.ndarray]:
-    """Simulate the settings ``rows`` (padded to ``chunk_size``); returns numpy results."""
-    n = len(rows)
-    cfg = config_for(sw, combo)
-    padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
-    batch = _shard_batch(build_batch(sw, padded), np.dtype(cfg.dtype))
-    res = simulate_batch(batch, cfg)
-    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in sw.spec.keep}
-    out["status"] = np.asarray(res.status)[:n].astype(np.int32)
-    out["t_fail"] = np.asarray(res.t_fail)[:n]
-    out["rows"] = rows
-    if res.traj is not None:
-        out["traj.t"] = np.asarray(res.traj.t)[0]
-        out["traj.eps"] = np.asarray(res.traj.diag.eps)[:n, :, 0]
-        out["traj.e"] = np.asarray(res.traj.diag.e)[:n, :, 0]
-        out["traj.q"] = np.asarray(res.traj.state.q)[:n]
-    return out
-
-
-def chunk_path(out: str, c: int) -> str:
-    return os.path.join(out, "chunks", f"chunk_{c:05d}.npz")
-
-
-def _atomic_npz(path: str, arrays: dict):
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _remove_stale_tmp(out: str, chunks) -> None:
-    """Delete half-written files a killed run left for chunks this run will write.
-
-    Only chunks of this shard are touched, so shards sharing ``out`` never race.
-    """
-    for c in chunks:
-        for tmp in glob.glob(glob.escape(chunk_path(out, c)) + ".*.tmp"):
-            try:
-                os.remove(tmp)
-            except FileNotFoundError:
-                pass
-
-
-def write_json_atomic(path: str, obj) -> None:
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
-
-
-def manifest(sw: Sweep, chunk_size: int) -> dict:
-    n_chunks = sw.n_combos * math.ceil(sw.combo_size / chunk_size)
-    return {
-        "name": sw.spec.name,
-        "digest": sw.digest,
-        "size": sw.size,
-        "shape": list(sw.spec.shape),
-        "dims": [g for g, _ in sw.spec.groups],
-        "chunk_size": chunk_size,
-        "n_chunks": n_chunks,
-    }
-
-
-def _progress(done, total, settings_done, elapsed, stream):
-    rate = settings_done / elapsed if elapsed > 0 else float("nan")
-    remaining = total - done
-    eta = remaining * (elapsed / max(done, 1))
-    width = 30
-    fill = int(width * done / max(total, 1))
-    line = f"[{'#' * fill}{'.' * (width - fill)}] chunk {done}/{total}  {rate:,.0f} settings/s  ETA {eta:,.1f} s"
-    end = "\r" if stream.isatty() and done < total else "\n"
-    print(line, end=end, file=stream, flush=True)
-
-
-def run_sweep(
-    sw: Sweep,
-    out: str,
-    resume: bool = False,
-    shard: tuple[int, int] = (0, 1),
-    chunk_size: int | None = None,
-    progress: bool = True,
-    on_chunk: Callable[[int], None] | None = None,
-) -> dict:
-    """Run (this shard of) a sweep, writing one file per chunk into ``out/chunks``.
-
-    Args:
-      sw: a loaded :class:`Sweep`.
-      out: output directory.
-      resume: skip chunks already written (the sweep file must be unchanged).
-      shard: ``(i, n)``: run only chunks ``c`` with ``c % n == i``.
-      chunk_size: override the chunk size (else from the file or the memory budget).
-
-    Returns:
-      The manifest (with ``"missing"``: chunks not yet on disk).
-
-    Raises:
-      ConfigError: if ``out`` holds results of a different sweep file or chunking.
-    """
-    for w in sw.warnings:
-        warnings.warn(w, stacklevel=2)
-    n_dev = len(jax.devices())
-    size = chunk_size or default_chunk_size(sw, n_dev)
-    size = int(math.ceil(size / n_dev) * n_dev)
-    man = manifest(sw, size)
-    os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
-    mpath = os.path.join(out, "manifest.json")
-    if os.path.exists(mpath):
-        with open(mpath) as f:
-            old = json.load(f)
-        if old != man:
-            if not resume:
-                raise ConfigError(f"{out}: holds results of another sweep or chunking ({old.get('name')}, "
-                                  f"digest {old.get('digest')}); use a new --out directory")
-            raise ConfigError(f"{out}: --resume needs the same sweep file and chunk size "
-                              f"(stored digest {old.get('digest')}, chunk {old.get('chunk_size')}; "
-                              f"now {man['digest']}, chunk {man['chunk_size']})")
-    write_json_atomic(mpath, man)
-    with open(os.path.join(out, "sweep.toml"), "w") as f:
-        f.write(sw.spec.text)
-    i, n = shard
-    mine = [c for c in range(man["n_chunks"]) if c % n == i]
-    todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
-    _remove_stale_tmp(out, todo)
-    t0, done_settings = time.perf_counter(), 0
-    for k, c in enumerate(todo):
-        combo, rows = chunk_rows(sw, c, size)
-        res = run_chunk(sw, rows, size, combo)
-        _atomic_npz(chunk_path(out, c), res)
-        done_settings += len(rows)
-        if progress:
-            _progress(k + 1, len(todo), done_settings, time.perf_counter() - t0, sys.stderr)
-        if on_chunk:
-            on_chunk(c)
-    man["missing"] = [c for c in range(man["n_chunks"]) if not os.path.exists(chunk_path(out, c))]
-    return man

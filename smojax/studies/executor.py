@@ -1,0 +1,152 @@
+"""The local executor: chunks of a sweep plan -> compiled batched runs on the local devices.
+
+Each chunk is spread over all local devices along the batch axis and run through the
+one run core (:func:`smojax.engine.simulate.compile`); its metrics and status are
+written atomically to ``DIR/chunks/chunk_NNNNN.npz``. ``resume`` skips chunks already
+on disk; ``shard = (i, n)`` runs chunks ``c`` with ``c % n == i`` so that array jobs or
+hosts split one sweep (join them with ``smojax merge``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+import warnings
+from typing import Callable
+
+import jax
+import numpy as np
+
+from smojax.engine.params import Params
+from smojax.engine.simulate import compile as compile_run
+from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_json_atomic, write_npz_atomic
+from smojax.studies.files import ConfigError
+from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
+
+def _shard_batch(batch: Params, dtype):
+    devices = jax.devices()
+    batch = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else x, batch)
+    if len(devices) == 1:
+        return jax.device_put(batch, devices[0])
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("batch",))
+    return jax.device_put(batch, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0) -> dict[str, np.ndarray]:
+    """Simulate the settings ``rows`` (padded to ``chunk_size``); returns numpy results."""
+    n = len(rows)
+    cfg = config_for(sw, combo)
+    padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
+    batch = _shard_batch(build_batch(sw, padded), np.dtype(cfg.dtype))
+    res = compile_run(cfg, batched=True)(batch)
+    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in sw.spec.keep}
+    out["status"] = np.asarray(res.status)[:n].astype(np.int32)
+    out["t_fail"] = np.asarray(res.t_fail)[:n]
+    out["rows"] = rows
+    if res.traj is not None:
+        out["traj.t"] = np.asarray(res.traj.t)[0]
+        out["traj.eps"] = np.asarray(res.traj.diag.eps)[:n, :, 0]
+        out["traj.e"] = np.asarray(res.traj.diag.e)[:n, :, 0]
+        out["traj.q"] = np.asarray(res.traj.state.q)[:n]
+    return out
+
+
+def _progress(done, total, settings_done, elapsed, stream):
+    rate = settings_done / elapsed if elapsed > 0 else float("nan")
+    remaining = total - done
+    eta = remaining * (elapsed / max(done, 1))
+    width = 30
+    fill = int(width * done / max(total, 1))
+    line = f"[{'#' * fill}{'.' * (width - fill)}] chunk {done}/{total}  {rate:,.0f} settings/s  ETA {eta:,.1f} s"
+    end = "\r" if stream.isatty() and done < total else "\n"
+    print(line, end=end, file=stream, flush=True)
+
+
+def run_sweep(
+    sw: Sweep,
+    out: str,
+    resume: bool = False,
+    shard: tuple[int, int] = (0, 1),
+    chunk_size: int | None = None,
+    progress: bool = True,
+    on_chunk: Callable[[int], None] | None = None,
+) -> dict:
+    """Run (this shard of) a sweep, writing one file per chunk into ``out/chunks``.
+
+    Args:
+      sw: a loaded :class:`Sweep`.
+      out: output directory.
+      resume: skip chunks already written (the sweep file must be unchanged).
+      shard: ``(i, n)``: run only chunks ``c`` with ``c % n == i``.
+      chunk_size: override the chunk size (else from the file or the memory budget).
+
+    Returns:
+      The manifest (with ``"missing"``: chunks not yet on disk).
+
+    Raises:
+      ConfigError: if ``out`` holds results of a different sweep file or chunking.
+    """
+    for w in sw.warnings:
+        warnings.warn(w, stacklevel=2)
+    n_dev = len(jax.devices())
+    size = chunk_size or default_chunk_size(sw, n_dev)
+    size = int(math.ceil(size / n_dev) * n_dev)
+    man = manifest(sw, size)
+    os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
+    mpath = os.path.join(out, "manifest.json")
+    if os.path.exists(mpath):
+        with open(mpath) as f:
+            old = json.load(f)
+        if old != man:
+            if not resume:
+                raise ConfigError(f"{out}: holds results of another sweep or chunking ({old.get('name')}, "
+                                  f"digest {old.get('digest')}); use a new --out directory")
+            raise ConfigError(f"{out}: --resume needs the same sweep file and chunk size "
+                              f"(stored digest {old.get('digest')}, chunk {old.get('chunk_size')}; "
+                              f"now {man['digest']}, chunk {man['chunk_size']})")
+    write_json_atomic(mpath, man)
+    with open(os.path.join(out, "sweep.toml"), "w") as f:
+        f.write(sw.spec.text)
+    if sw.plugins:  # so that merge, plot and resume in another folder find the plug-ins again
+        write_json_atomic(os.path.join(out, "plugins.json"), list(sw.plugins))
+    i, n = shard
+    mine = [c for c in range(man["n_chunks"]) if c % n == i]
+    todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
+    remove_stale_tmp(out, todo)
+    t0, done_settings = time.perf_counter(), 0
+    for k, c in enumerate(todo):
+        combo, rows = chunk_rows(sw, c, size)
+        res = run_chunk(sw, rows, size, combo)
+        write_npz_atomic(chunk_path(out, c), res)
+        done_settings += len(rows)
+        if progress:
+            _progress(k + 1, len(todo), done_settings, time.perf_counter() - t0, sys.stderr)
+        if on_chunk:
+            on_chunk(c)
+    man["missing"] = [c for c in range(man["n_chunks"]) if not os.path.exists(chunk_path(out, c))]
+    return man
+
+
+def run_file(sweep, out: str | None = None, *, resume: bool = False, progress: bool = False,
+             chunk_size: int | None = None, plugins: tuple[str, ...] = ()):
+    """A sweep file (or a loaded :class:`Sweep`) -> its labelled ``xarray.Dataset``.
+
+    Runs every chunk locally, assembles ``results.nc`` / ``results.csv`` in ``out`` (a
+    temporary directory, removed afterwards, when ``None``) and returns the dataset
+    loaded into memory.
+    """
+    import tempfile
+
+    from smojax.studies.plan import load
+    from smojax.studies.store import assemble
+
+    sw = sweep if isinstance(sweep, Sweep) else load(sweep, plugins=plugins)
+    if out is None:
+        with tempfile.TemporaryDirectory(prefix="smojax-") as tmp:
+            return run_file(sw, tmp, progress=progress, chunk_size=chunk_size).load()
+    man = run_sweep(sw, out, resume=resume, chunk_size=chunk_size, progress=progress)
+    return assemble(sw, out, man)
