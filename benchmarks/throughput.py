@@ -34,6 +34,9 @@ import time
 
 import jax
 
+from smojax import use_host_devices  # noqa: E402
+
+N_HOST = use_host_devices()  # one host device per core, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
@@ -74,12 +77,21 @@ def check_reference():
     return out
 
 
-def bench_smojax(batch, dtype, integrator, quick):
+def _sharded(tree):
+    """``tree`` split along its batch axis over every device (the sweep executor's layout)."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(jax.devices()), ("batch",))
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def bench_smojax(batch, dtype, integrator, quick, all_devices=False):
     n = _steps_for(batch, quick)
     # as a sweep compiles it when the file never sets the plant-error or saturation leaves
     p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype,
                       plant_errors=False, saturation=False)
     bp = broadcast_params(p, batch)
+    bp = _sharded(bp) if all_devices else jax.device_put(bp, jax.devices()[0])
     t0 = time.perf_counter()
     jax.block_until_ready(simulate_batch(bp, cfg))
     compile_s = time.perf_counter() - t0
@@ -169,15 +181,18 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer sizes and steps (under 3 minutes)")
     ap.add_argument("--json", help="write the records to this file")
+    ap.add_argument("--no-reference", action="store_true", help="time smojax only (e.g. on a GPU)")
     args = ap.parse_args()
     batches = [1, 64, 8192] if args.quick else [1, 64, 1024, 8192]
     integrators = ["semi_implicit", "euler"] if args.quick else ["semi_implicit", "euler", "rk4"]
     dev = jax.devices()[0]
     print(f"device: {dev.platform} {dev.device_kind} x{len(jax.devices())}, cores: {os.cpu_count()}")
-    chk = check_reference()
-    print("reference check (max |q_smojax - q_numpy| after 200 steps):", chk)
-    if not all(v < 1e-9 for v in chk.values()):
-        raise SystemExit("the numpy reference does not match smojax; timings would compare different mathematics")
+    if not args.no_reference:
+        chk = check_reference()
+        print("reference check (max |q_smojax - q_numpy| after 200 steps):", chk)
+        if not all(v < 1e-9 for v in chk.values()):
+            raise SystemExit("the numpy reference does not match smojax; timings would compare different mathematics")
+    n_dev = len(jax.devices())
     records = []
     t_start = time.perf_counter()
     for dtype_name in ("float64", "float32"):
@@ -186,25 +201,34 @@ def main():
             for B in batches:
                 row = {"dtype": dtype_name, "batch": B, "integrator": integ}
                 s = bench_smojax(B, dtype_name, integ, args.quick)
-                records.append({"impl": "smojax", **row, **s, "peak_rss_mb": _peak_mb()})
-                nres = bench_numpy(B, dtype, integ, args.quick)
-                base = nres["setting_steps_per_s"]
-                records.append({"impl": "numpy", **row, **nres})
-                nb = bench_numba(B, dtype, integ, args.quick)
-                if nb:
-                    records.append({"impl": "numba", **row, **nb})
+                records.append({"impl": "smojax", "devices": 1, **row, **s, "peak_rss_mb": _peak_mb()})
+                alls = ""
+                if n_dev > 1 and B % n_dev == 0:
+                    sa = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True)
+                    records.append({"impl": "smojax", "devices": n_dev, **row, **sa, "peak_rss_mb": _peak_mb()})
+                    alls = f", on {n_dev} devices {sa['setting_steps_per_s']:.3g}"
+                if args.no_reference:
+                    base, nb = float("nan"), None
+                else:
+                    nres = bench_numpy(B, dtype, integ, args.quick)
+                    base = nres["setting_steps_per_s"]
+                    records.append({"impl": "numpy", **row, **nres})
+                    nb = bench_numba(B, dtype, integ, args.quick)
+                    if nb:
+                        records.append({"impl": "numba", **row, **nb})
                 ratio = f"{s['setting_steps_per_s'] / base:6.2f}x numpy"
                 nbs = f", numba {nb['setting_steps_per_s']:.3g}" if nb else ""
                 print(f"{dtype_name} {integ:13s} B={B:5d}: smojax {s['setting_steps_per_s']:.3g} setting-steps/s "
-                      f"({ratio}{nbs}), compile {s['compile_s']:.1f} s, "
+                      f"({ratio}{nbs}{alls}), compile {s['compile_s']:.1f} s, "
                       f"{s['flops_per_step']:.0f} flops and {s['transcendentals_per_step']:.0f} transcendentals per setting-step",
                       flush=True)
-    sc = bench_scipy()
-    records.append({"impl": "scipy", "dtype": "float64", "batch": 1, "integrator": "LSODA", **sc})
-    one = next(r for r in records if r["impl"] == "smojax" and r["batch"] == max(batches) and r["dtype"] == "float64"
-               and r["integrator"] == "semi_implicit")
-    print(f"scipy solve_ivp (LSODA) one setting: {sc['setting_steps_per_s']:.3g} equivalent steps/s; smojax at "
-          f"B={one['batch']} per setting-step is {one['setting_steps_per_s'] / sc['setting_steps_per_s']:.0f}x faster")
+    if not args.no_reference:
+        sc = bench_scipy()
+        records.append({"impl": "scipy", "dtype": "float64", "batch": 1, "integrator": "LSODA", **sc})
+        one = next(r for r in records if r["impl"] == "smojax" and r["batch"] == max(batches)
+                   and r["dtype"] == "float64" and r["integrator"] == "semi_implicit" and r["devices"] == 1)
+        print(f"scipy solve_ivp (LSODA) one setting: {sc['setting_steps_per_s']:.3g} equivalent steps/s; smojax at "
+              f"B={one['batch']} per setting-step is {one['setting_steps_per_s'] / sc['setting_steps_per_s']:.0f}x faster")
     print(f"peak RSS {_peak_mb():.0f} MB, total {time.perf_counter() - t_start:.0f} s")
     if args.json:
         with open(args.json, "w") as f:

@@ -1,0 +1,59 @@
+"""Host devices: one XLA CPU device per core, so that a sharded batch keeps every core busy.
+
+XLA's CPU backend runs one program on one device largely on one core; a batch sharded
+over several host devices runs them in parallel. The number of host devices is fixed
+when JAX initialises its backends, so :func:`use_host_devices` must run before the
+first JAX computation (the CLI calls it first thing).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import warnings
+
+import jax
+
+_FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
+
+
+def _affinity_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def use_host_devices(n: int | None = None) -> int:
+    """Ask for ``n`` host (CPU) devices, one per available core when ``n`` is ``None``.
+
+    An ``XLA_FLAGS`` that already sets ``--xla_force_host_platform_device_count`` wins when
+    ``n`` is ``None`` (the user said how many). Results do not depend on the count: a batch
+    is split along its setting axis and every setting is computed alone.
+
+    Args:
+      n: the device count (>= 1), or ``None`` for the available cores.
+
+    Returns:
+      The number of host devices in effect after the call.
+
+    Raises:
+      ValueError: if ``n`` is not an integer >= 1.
+    """
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise ValueError(f"devices: got {n!r}; an integer >= 1")
+    flagged = _FLAG.search(os.environ.get("XLA_FLAGS", ""))
+    if n is None and flagged:
+        return int(flagged.group(1))
+    want = n or _affinity_cores()
+    try:
+        jax.config.update("jax_num_cpu_devices", want)
+    except RuntimeError:  # JAX has computed already: the count is fixed for this process
+        have = len(jax.devices("cpu"))
+        if n is not None and have != n:
+            warnings.warn(f"devices: JAX is already initialised with {have} host device(s); {n} takes effect only "
+                          "when requested before the first JAX computation", stacklevel=2)
+        return have
+    if flagged:  # an explicit n overrides the environment's flag
+        os.environ["XLA_FLAGS"] = _FLAG.sub(f"--xla_force_host_platform_device_count={want}", os.environ["XLA_FLAGS"])
+    return want

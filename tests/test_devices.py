@@ -1,0 +1,64 @@
+"""Every core busy: the CLI's host devices, and results that do not depend on their number."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import smojax
+from smojax.studies.store import open_results
+
+SWEEP = """
+[config]
+horizon = 0.2
+[[axes]]
+path = "task.k4c"
+values = [0.5, 1.0, 2.0]
+[[axes]]
+path = "unc.rel_H"
+random = { dist = "uniform", low = -0.3, high = 0.3, n = 3 }
+"""
+
+
+def _run(tmp_path, name, *extra, env=None):
+    out = tmp_path / name
+    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(tmp_path / "s.toml"), "--out", str(out),
+                        "--quiet", "--no-plot", "--chunk-size", "3", *extra], capture_output=True, text=True,
+                       timeout=600, env=env)
+    assert r.returncode == 0, r.stderr
+    return open_results(str(out))
+
+
+def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
+    (tmp_path / "s.toml").write_text(SWEEP)
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    one = _run(tmp_path, "one", "--devices", "1", env=env)
+    three = _run(tmp_path, "three", "--devices", "3", env=env)
+    default = _run(tmp_path, "default", env=env)
+    assert one.attrs["device"].endswith("x1") and three.attrs["device"].endswith("x3")
+    n_cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert default.attrs["device"].endswith(f"x{n_cores}")  # one host device per core by default
+    for k in one.data_vars:
+        np.testing.assert_array_equal(one[k].values, three[k].values)
+        np.testing.assert_array_equal(one[k].values, default[k].values)
+
+
+def test_xla_flags_device_count_is_respected(tmp_path):
+    (tmp_path / "s.toml").write_text(SWEEP)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    ds = _run(tmp_path, "flag", env=env)
+    assert ds.attrs["device"].endswith("x2")
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, True])
+def test_use_host_devices_refuses_bad_counts(bad):
+    with pytest.raises(ValueError, match=r"devices: got"):
+        smojax.use_host_devices(bad)
+
+
+def test_cli_refuses_a_bad_device_count(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", "x.toml", "--out", str(tmp_path), "--devices", "0"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--devices: got 0; must be >= 1" in r.stderr
