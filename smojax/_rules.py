@@ -28,10 +28,10 @@ FREE = "free"
 RULES = {
     POSITIVE: "must be > 0",
     NONNEG: "must be >= 0",
-    EXPONENT: "an exponent in (0, 1), a number or a string 'p/q' with odd p < q",
-    PROBABILITY: "a probability in [0, 1]",
+    EXPONENT: "is an exponent in (0, 1), a number or a string 'p/q' with odd p < q",
+    PROBABILITY: "is a probability in [0, 1]",
     RELATIVE: "is relative and must be > -1",
-    FREE: "any finite number",
+    FREE: "is any finite number",
 }
 
 _ATTR = "__leaf_rules__"

@@ -11,6 +11,8 @@ import json
 import os
 import sys
 
+import numpy as np
+
 
 def _shard(text: str) -> tuple[int, int]:
     try:
@@ -29,6 +31,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"got {text!r}; expected an integer >= 1") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"got {v}; must be >= 1")
+    return v
+
+
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}; expected a fraction in [0, 1]") from None
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"got {v:g}; a fraction in [0, 1]")
     return v
 
 
@@ -65,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("file", help="sweep file (TOML), e.g. sweeps/quickstart.toml")
     _engine_args(sp)
     sp.add_argument("--no-plot", action="store_true", help="do not draw region maps at the end")
+    sp.add_argument("--verify", type=_fraction, default=None, metavar="FRACTION",
+                    help="after the run, recheck the settings next to the region's boundary and this fraction of the "
+                         "rest at dt / refine (default: the file's [verify], else no check)")
     sp.set_defaults(run=cmd_sweep)
 
     pp = sub.add_parser("plot", help="draw region maps of a finished sweep")
@@ -87,6 +102,9 @@ def _parser() -> argparse.ArgumentParser:
     rb.add_argument("file", help="robustness file (TOML with [robustness]), e.g. sweeps/robustness_paper.toml")
     _engine_args(rb)
     rb.add_argument("--rerun", type=int, default=None, metavar="SAMPLE", help="re-simulate one sample with trajectories")
+    rb.add_argument("--verify", type=_fraction, default=None, metavar="FRACTION",
+                    help="share of the samples away from the boundary rechecked at a refined step (default: the "
+                         "file's [verify] fraction, else 0.02); 0 turns the check off")
     rb.set_defaults(run=cmd_robustness)
 
     mp = sub.add_parser("merge", help="join the slices of a sharded sweep")
@@ -126,18 +144,49 @@ def _plot(out: str, x=None, y=None, reduce=None, metrics=None) -> list[str]:
         space = "task"
     default_err = "e_ss_rad" if space == "joint" else "eps_ss_mm"
     metrics = metrics or pcfg.get("metrics") or [m for m in ("t_settle_s", default_err) if m in ds]
+    from smojax.studies import verify
+
+    report = verify.load_report(out)
+    flipped = None
+    if report is not None:
+        flipped = np.zeros(ds["status"].size, bool)
+        flipped[report["flipped_settings"]] = True
+        flipped = flipped.reshape(ds["status"].shape)
     written = []
     for m in metrics:
         if m not in ds:
             raise ValueError(f"--metric: got {m!r}; not stored in this sweep (metrics.keep)")
-        fig = plots.fig_region(ds, m, x or pcfg.get("x"), y or pcfg.get("y"), reduce or pcfg.get("reduce", "median"), region)
+        fig = plots.fig_region(ds, m, x or pcfg.get("x"), y or pcfg.get("y"), reduce or pcfg.get("reduce", "median"), region,
+                               flipped=flipped)
         path = os.path.join(out, f"region_{m}.png")
         plots.save(fig, path)
         written.append(path)
     return written
 
 
-def _finish(sw, out, man, no_plot: bool) -> None:
+def _check_verify(sw, fraction) -> None:
+    """A bad ``[verify]`` table or ``--verify`` fails here, before anything runs."""
+    from smojax.studies.verify import parse_verify
+
+    parse_verify(sw.spec.file, sw.spec.extra.get("verify"), sw.spec.seed, fraction)
+
+
+def _verify(sw, ds, out, fraction, default=None) -> dict | None:
+    """The step-size check of a finished run, when asked for (``--verify``, ``[verify]`` or ``default``)."""
+    from smojax.studies import verify
+
+    tab = sw.spec.extra.get("verify")
+    if fraction is None and (tab is None or "fraction" not in tab) and default is not None:
+        fraction = default
+    spec = verify.parse_verify(sw.spec.file, tab, sw.spec.seed, fraction)
+    if spec is None:
+        return None
+    report = verify.run(sw, ds, spec, out)
+    print(verify.one_line(report) + f"; wrote {os.path.join(out, verify.JSON)} and {verify.MARKDOWN}")
+    return report
+
+
+def _finish(sw, out, man, no_plot: bool, verify_fraction=None) -> None:
     from smojax._types import STATUS_OK
     from smojax.studies.store import assemble
 
@@ -151,6 +200,7 @@ def _finish(sw, out, man, no_plot: bool) -> None:
                                     "with its [config] and [params])")
     print(f"{sw.size} setting{'s' if sw.size != 1 else ''}{what}: {n_ok} ok, {sw.size - n_ok} not ok; "
           f"wrote {os.path.join(out, 'results.nc')} and results.csv")
+    _verify(sw, ds, out, verify_fraction)
     if not no_plot:
         for p in _plot(out):
             print(f"wrote {p}")
@@ -169,9 +219,10 @@ def cmd_sweep(args) -> int:
 
     _check_out(args.out)
     sw = plan.load(args.file, plugins=tuple(args.plugin))  # validation happens here, before any compilation
+    _check_verify(sw, args.verify)
     man = executor.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
                              chunk_size=args.chunk_size, progress=not args.quiet)
-    _finish(sw, args.out, man, args.no_plot)
+    _finish(sw, args.out, man, args.no_plot, args.verify)
     return 0
 
 
@@ -203,6 +254,7 @@ def cmd_robustness(args) -> int:
 
     _check_out(args.out)
     study = robustness.load(args.file, plugins=tuple(args.plugin))  # validation happens here, before any compilation
+    _check_verify(study.sweep, args.verify)
     if args.rerun is not None:
         os.makedirs(args.out, exist_ok=True)
         print(f"wrote {robustness.rerun(study, args.rerun, args.out)}")
@@ -214,7 +266,8 @@ def cmd_robustness(args) -> int:
               f"join them with: smojax merge DIR... --out DIR, then rerun with --resume", file=sys.stderr)
         return 0
     ds = assemble(study.sweep, args.out, man)
-    s = robustness.write_report(study, ds, args.out)
+    report = _verify(study.sweep, ds, args.out, args.verify, default=robustness.VERIFY_DEFAULT)
+    s = robustness.write_report(study, ds, args.out, verify=report)
     for c, v in s["controllers"].items():
         lo, hi = v["success_ci95"]
         print(f"{c:>12}: success {100 * v['success_rate']:.2f}% (95% CI {100 * lo:.2f}-{100 * hi:.2f}%), "

@@ -41,7 +41,7 @@ def test_every_parameter_leaf_declares_a_rule():
     ("afc.gamma", -5.0, "afc.gamma must be >= 0"),
     ("pd.Kp", -100.0, "pd.Kp must be >= 0"),
     ("pd.Kd", 0.0, "pd.Kd must be > 0"),
-    ("imp.loss", 1.5, "imp.loss a probability in [0, 1]"),
+    ("imp.loss", 1.5, "imp.loss is a probability in [0, 1]"),
     ("unc.rel_H", -1.0, "unc.rel_H is relative and must be > -1"),
     ("bands.tv_eps", -1e-3, "bands.tv_eps must be > 0"),
 ])
@@ -112,8 +112,13 @@ def test_a_grid_over_the_limit_names_its_size(tmp_path):
     f = tmp_path / "big.toml"
     f.write_text("[sweep]\nmax_settings = 1000\n" + "".join(
         f'[[axes]]\npath = "task.{k}"\nlinspace = [1.0, 2.0, 40]\n' for k in ("k4c", "k5")))
-    with pytest.raises(ConfigError, match=r"axes\[1\]: got '1,600 settings \(task.k4c 40 x task.k5 40\)'; more than the limit of 1,000"):
+    with pytest.raises(ConfigError, match=r"axes\[1\].linspace: got 40; 40 values make 1,600 settings with the axes "
+                                          r"before it, more than the limit of 1,000 settings"):
         plan.load(str(f))
+    # zipped axes add no settings; a third group of 1 fits
+    f.write_text("[sweep]\nmax_settings = 1000\n" + "".join(
+        f'[[axes]]\npath = "task.{k}"\ngroup = "g"\nlinspace = [1.0, 2.0, 40]\n' for k in ("k4c", "k5")))
+    assert plan.load(str(f)).size == 40
 
 
 @pytest.mark.parametrize("cmd", [["sweep", os.path.join(ROOT, "sweeps", "quickstart.toml")], ["reproduce"]])

@@ -22,10 +22,10 @@ random = { dist = "uniform", low = -0.3, high = 0.3, n = 3 }
 """
 
 
-def _run(tmp_path, name, *extra, env=None):
+def _run(tmp_path, name, *extra, env=None, chunk=3):
     out = tmp_path / name
     r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(tmp_path / "s.toml"), "--out", str(out),
-                        "--quiet", "--no-plot", "--chunk-size", "3", *extra], capture_output=True, text=True,
+                        "--quiet", "--no-plot", "--chunk-size", str(chunk), *extra], capture_output=True, text=True,
                        timeout=600, env=env)
     assert r.returncode == 0, r.stderr
     return open_results(str(out))
@@ -37,12 +37,14 @@ def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
     one = _run(tmp_path, "one", "--devices", "1", env=env)
     three = _run(tmp_path, "three", "--devices", "3", env=env)
     default = _run(tmp_path, "default", env=env)
+    single = _run(tmp_path, "single", "--devices", "1", env=env, chunk=1)  # a chunk still holds >= 2 per device
     assert one.attrs["device"].endswith("x1") and three.attrs["device"].endswith("x3")
     n_cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     assert default.attrs["device"].endswith(f"x{n_cores}")  # one host device per core by default
     for k in one.data_vars:
         np.testing.assert_array_equal(one[k].values, three[k].values)
         np.testing.assert_array_equal(one[k].values, default[k].values)
+        np.testing.assert_array_equal(one[k].values, single[k].values)
 
 
 def test_xla_flags_device_count_is_respected(tmp_path):
@@ -62,3 +64,13 @@ def test_cli_refuses_a_bad_device_count(tmp_path):
     r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", "x.toml", "--out", str(tmp_path), "--devices", "0"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--devices: got 0; must be >= 1" in r.stderr
+
+
+def test_importing_smojax_runs_no_jax_computation():
+    code = ("import smojax, smojax.cli, jax\n"
+            "assert smojax.use_host_devices(3) == 3\n"
+            "print(len(jax.devices()))\n")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "3"

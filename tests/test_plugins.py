@@ -67,12 +67,12 @@ def test_the_documented_example_runs_from_an_empty_folder(example):
         assert json.loads(ds.attrs["config"])["controller"] == "my_pid"
         # a stiffer, better damped PID settles sooner: the results depend on the plug-in's gains
         t = ds["t_settle_s"].values
-        assert np.isfinite(t).any() and len(np.unique(t[np.isfinite(t)])) > 1
+        assert np.isfinite(t).all() and len(np.unique(t)) == t.size
     assert (example / "out" / "region_t_settle_s.png").exists()
 
 
 def test_plugin_gains_are_validated_by_their_declared_rules(example, tmp_path):
-    bad = (example / "my_controller_sweep.toml").read_text().replace("values = [10.0, 20.0]", "values = [-1.0, 20.0]")
+    bad = (example / "my_controller_sweep.toml").read_text().replace("values = [20.0, 40.0]", "values = [-1.0, 40.0]")
     (example / "bad.toml").write_text(bad)
     r = subprocess.run(_smojax_cmd() + ["sweep", "bad.toml", "--out", str(tmp_path / "o")], cwd=example,
                        capture_output=True, text=True, timeout=300)

@@ -71,9 +71,10 @@ def test_same_seed_same_summary_whatever_the_chunk_size_and_device_count(tmp_pat
     r = subprocess.run([sys.executable, "-m", "smojax.cli", "robustness", path, "--out", str(tmp_path / "c"), "--quiet",
                         "--chunk-size", "4"], env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    a, b, c = ((tmp_path / d / "summary.json").read_text() for d in "abc")
+    a, b, c = (json.loads((tmp_path / d / "summary.json").read_text()) for d in "abc")
+    assert c.pop("verify")["n_checked"] >= 1  # the CLI checks 2 % of the samples at dt / 2 by default
     assert a == b == c
-    s = json.loads(a)
+    s = a
     assert set(s["controllers"]) == {"smobc_task", "pd"} and s["n_samples"] == 6
 
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from smojax.studies import chunks, executor, plan
+from smojax.engine.metrics import METRICS
 from smojax.studies.files import ConfigError
 from smojax.studies.store import assemble, merge, open_results
 
@@ -256,4 +257,5 @@ def test_region_map_marks_non_ok_settings(tmp_path):
     assert n_bad_cells > 0
     crosses = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
     assert crosses and len(crosses[0].get_xdata()) == n_bad_cells
-    assert "settling" not in ax.get_title() and "eps" in fig.axes[1].get_ylabel()
+    info = METRICS["eps_d_mm"]  # labels come from the metric's declared name and units
+    assert fig.axes[1].get_ylabel().startswith(f"{info.long_name} [{info.units}]") and "settling" not in ax.get_title()

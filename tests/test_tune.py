@@ -59,7 +59,7 @@ def test_reparameterisation_round_trip_and_bounds():
     np.testing.assert_allclose(q.gains.task.k6, p.gains.task.k6, rtol=1e-12)
     np.testing.assert_allclose(q.gains.task.sigma4, p.gains.task.sigma4, rtol=1e-12)
     far = apply(p, ts, jnp.asarray([50.0, -50.0, 1e3]))
-    assert float(far.task.k5[0]) > 0 and float(far.task.k6[0]) > 0 and 0.1 < float(far.task.sigma4) <= 0.9
+    assert float(far.gains.task.k5[0]) > 0 and float(far.gains.task.k6[0]) > 0 and 0.1 < float(far.gains.task.sigma4) <= 0.9
     with pytest.raises(ValueError, match="transform"):
         Trainable("task.k5", transform="exp")
 

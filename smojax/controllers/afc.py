@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from smojax._types import Array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
@@ -26,7 +27,9 @@ from smojax.controllers.protocol import Context, Controller, Measurements
 
 N_MF = 5  # memberships per joint angle: 25 rules per robot
 VARIANTS = ("default",)
-_CENTERS = jnp.linspace(-jnp.pi, jnp.pi, N_MF)
+# membership centres over (-pi, pi), float32 as they have always been; NumPy, so that importing
+# smojax runs no JAX computation (host devices are configured before the first one)
+_CENTERS = np.linspace(-np.pi, np.pi, N_MF).astype(np.float32)
 
 
 @leaf_rules(
@@ -63,8 +66,9 @@ def default_gains() -> AFCGains:
 
 def basis(q: Array, width) -> Array:
     """Normalised Gaussian memberships xi(q), shape (N_MF**2,) for one robot (sum 1)."""
-    g1 = jnp.exp(-0.5 * ((q[0] - _CENTERS) / width) ** 2)
-    g2 = jnp.exp(-0.5 * ((q[1] - _CENTERS) / width) ** 2)
+    c = jnp.asarray(_CENTERS, q.dtype)  # exact: float32 values widened
+    g1 = jnp.exp(-0.5 * ((q[0] - c) / width) ** 2)
+    g2 = jnp.exp(-0.5 * ((q[1] - c) / width) ** 2)
     w = (g1[:, None] * g2[None, :]).reshape(-1)
     return w / jnp.sum(w)
 

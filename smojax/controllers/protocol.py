@@ -167,7 +167,8 @@ def _check(c: Controller) -> None:
     for f in ("torque", "init", "default_gains"):
         if not callable(getattr(c, f)):
             _fail(f, getattr(c, f), "a function")
-    gains = c.default_gains()
+    # abstractly: registering (at import, for the built-ins) must run no JAX computation
+    gains = jax.eval_shape(c.default_gains)
     fields = getattr(type(gains), "_fields", None)
     if fields is None:
         _fail("default_gains", type(gains).__name__, "must return a NamedTuple of arrays")
@@ -177,7 +178,7 @@ def _check(c: Controller) -> None:
               "its NamedTuple must declare a rule for every field with @smojax.leaf_rules(...)")
     for f in fields:
         leaf = getattr(gains, f)
-        if not isinstance(leaf, (jax.Array, float, int)) and not hasattr(leaf, "shape"):
+        if not hasattr(leaf, "shape"):
             _fail(f"default_gains().{f}", leaf, "an array or a number")
 
 

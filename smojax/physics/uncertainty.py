@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from smojax._types import Array
 from smojax._rules import FREE, NONNEG, POSITIVE, RELATIVE, leaf_rules
@@ -63,9 +64,9 @@ class Uncertainty(NamedTuple):
     dist_phase: Array
     rel_l1: Array
     rel_l2: Array
-    rel_m: Array = jnp.zeros((2, 2))
-    rel_I: Array = jnp.zeros((2, 2))
-    rel_lc2: Array = jnp.zeros(2)
+    rel_m: Array = np.zeros((2, 2))  # NumPy defaults: importing smojax computes nothing with JAX
+    rel_I: Array = np.zeros((2, 2))
+    rel_lc2: Array = np.zeros(2)
 
 
 @leaf_rules(step_amp=FREE, step_time=FREE, sin_amp=FREE, sin_freq=FREE, sin_phase=FREE)

@@ -9,6 +9,7 @@ hosts split one sweep (join them with ``smojax merge``).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
@@ -25,6 +26,20 @@ from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_
 from smojax.studies.files import ConfigError
 from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
 
+MIN_PER_DEVICE = 2
+
+
+def device_chunk_size(size: int, n_devices: int) -> int:
+    """``size`` rounded up to a multiple of ``n_devices`` with at least two settings per device.
+
+    XLA compiles a batch of one setting differently from a larger one (its last bits differ),
+    so every device always gets two or more: then a setting's results do not depend on the
+    chunk size or on the number of devices, bit for bit.
+    """
+    per = max(MIN_PER_DEVICE, math.ceil(size / n_devices))
+    return int(per * n_devices)
+
+
 def _shard_batch(batch: Params, dtype):
     devices = jax.devices()
     batch = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else x, batch)
@@ -36,14 +51,21 @@ def _shard_batch(batch: Params, dtype):
     return jax.device_put(batch, NamedSharding(mesh, PartitionSpec("batch")))
 
 
-def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0) -> dict[str, np.ndarray]:
-    """Simulate the settings ``rows`` (padded to ``chunk_size``); returns numpy results."""
+def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, config=None,
+              keep: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """Simulate the settings ``rows`` (padded to ``chunk_size``); returns numpy results.
+
+    Args:
+      config: run with this :class:`~smojax.engine.params.SimConfig` instead of the
+        combination's (the step-size check reruns settings at a refined step this way).
+      keep: the metrics to return (default: the file's ``[metrics] keep``).
+    """
     n = len(rows)
-    cfg = config_for(sw, combo)
+    cfg = config or config_for(sw, combo)
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
     batch = _shard_batch(build_batch(sw, padded), np.dtype(cfg.dtype))
     res = compile_run(cfg, batched=True)(batch)
-    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in sw.spec.keep}
+    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in (keep or sw.spec.keep)}
     out["status"] = np.asarray(res.status)[:n].astype(np.int32)
     out["t_fail"] = np.asarray(res.t_fail)[:n]
     out["rows"] = rows
@@ -93,8 +115,7 @@ def run_sweep(
     for w in sw.warnings:
         warnings.warn(w, stacklevel=2)
     n_dev = len(jax.devices())
-    size = chunk_size or default_chunk_size(sw, n_dev)
-    size = int(math.ceil(size / n_dev) * n_dev)
+    size = device_chunk_size(chunk_size or default_chunk_size(sw, n_dev), n_dev)
     man = manifest(sw, size)
     os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
     mpath = os.path.join(out, "manifest.json")

@@ -23,7 +23,7 @@ from fractions import Fraction
 
 from smojax import _rules
 
-SECTIONS = ("sweep", "config", "params", "axes", "metrics", "region", "plot", "tune", "robustness")
+SECTIONS = ("sweep", "config", "params", "axes", "metrics", "region", "plot", "tune", "robustness", "verify")
 SWEEP_KEYS = ("name", "scenario", "chunk_size", "memory_budget_mb", "seed", "description", "include", "plugins",
               "max_settings")
 MAX_SETTINGS = 10**8  # default limit on a file's settings ([sweep] max_settings raises it)
@@ -502,7 +502,7 @@ def parse_sweep(file, data: dict, text: str, leaf_shapes, scenarios, metric_name
         if m not in metric_names:
             raise rule_error(file, "plot.metrics", m, f"unknown metric{did_you_mean(str(m), metric_names)}")
 
-    extra = {k: data[k] for k in ("tune", "robustness") if k in data}
+    extra = {k: data[k] for k in ("tune", "robustness", "verify") if k in data}
     # static (config.*) groups first, so that each compiled combination is one contiguous block
     static_groups = [g for g in groups if any(a.group == g and a.static for a in axes)]
     order = static_groups + [g for g in groups if g not in static_groups]

@@ -308,7 +308,7 @@ def default_chunk_size(sw: Sweep, n_devices: int) -> int:
         size = max(1, min(size, 8192, sw.combo_size))
         # balance the chunks so that padding the last one wastes little
         size = math.ceil(sw.combo_size / math.ceil(sw.combo_size / size))
-    return int(math.ceil(size / n_devices) * n_devices)
+    return int(math.ceil(size / n_devices) * n_devices)  # the executor adds its per-device minimum
 
 
 def chunk_rows(sw: Sweep, c: int, chunk_size: int) -> tuple[int, np.ndarray]:

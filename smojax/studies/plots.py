@@ -226,14 +226,15 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 
 def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, reduce: str = "median",
-               region: dict | None = None, title: str = "") -> plt.Figure:
+               region: dict | None = None, title: str = "", flipped: np.ndarray | None = None) -> plt.Figure:
     """Heatmap of ``metric`` over two swept dimensions; others reduced by ``reduce``.
 
     Non-ok settings are excluded; cells where none is ok are drawn grey with an ``x``;
     cells that never settle (``inf``) are drawn dark with a dot. With ``region``
     (``t_max_s``, ``err_metric``, ``err_max``) the contour of "settles within
     ``t_max_s`` with error below ``err_max``" (in at least half of the reduced
-    settings) is drawn in red.
+    settings) is drawn in red. ``flipped`` (bool, the shape of ``ds["status"]``) marks the
+    cells holding a setting whose success changed under the step-size check (an orange ring).
     """
     dims = list(ds[metric].dims)
     if not dims:
@@ -272,6 +273,10 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
         nev = (never > 0.5) & anyok
         if nev.any():
             ax.plot(XX[nev], YY[nev], "k.", ms=6, label="does not settle")
+        if flipped is not None and np.any(flipped):
+            fl = _reduce_to(np.asarray(flipped, float), dims, keep, "max") > 0
+            ax.plot(XX[fl], YY[fl], "o", mfc="none", mec="orange", mew=2, ms=11,
+                    label="success changes at dt / refine (--verify)")
         if region and region.get("err_metric") in ds and "t_settle_s" in ds:
             t = np.where(ok, np.asarray(ds["t_settle_s"].values, dtype=float), np.inf)
             err = np.where(ok, np.asarray(ds[region["err_metric"]].values, dtype=float), np.inf)

@@ -38,6 +38,7 @@ from smojax._types import STATUS_OK
 from smojax.controllers import controllers
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
+VERIFY_DEFAULT = 0.02  # share of the samples away from the boundary rechecked at dt / 2 unless told otherwise
 _Z95 = 1.959963984540054
 
 
@@ -221,11 +222,18 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def write_report(study: Study, ds, out: str) -> dict:
-    """Write ``summary.json``, ``report.md`` (+ PNGs) and a self-contained ``report.html``."""
+def write_report(study: Study, ds, out: str, verify: dict | None = None) -> dict:
+    """Write ``summary.json``, ``report.md`` (+ PNGs) and a self-contained ``report.html``.
+
+    ``verify``: the step-size check's report (:func:`smojax.studies.verify.run`), whose
+    per-controller success rates at both steps the report states.
+    """
     from smojax.studies import plots
 
     s = analyse(study, ds)
+    if verify is not None:
+        s["verify"] = {k: verify[k] for k in ("verdict", "dt", "dt_ref", "n_checked", "n_boundary", "region_flips",
+                                              "status_changes", "success_by_combo")}
     region = study.sweep.spec.region
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(s, f, indent=2, allow_nan=True)
@@ -280,6 +288,16 @@ def _markdown(study: Study, s: dict) -> str:
                  f"{_f(v['settled_fraction'])} | {_f(v['t_settle_median_s'])} | {_f(v['t_settle_p90_s'])} | "
                  f"{_f(v[r.err_metric + '_median'])} | {_f(v[r.err_metric + '_p90'])} | {v['status_counts']['diverged']} | "
                  f"{v['status_counts']['nonfinite']} |")
+    v = s.get("verify")
+    if v:
+        fine = "fine enough" if v["verdict"] == "ok" else "not fine enough (refine dt)"
+        L += ["", f"**Step size**: {fine}: {v['n_checked']} samples ({v['n_boundary']} next to the success boundary) "
+              f"rerun at dt = {v['dt_ref']:g} s changed the success of {v['region_flips']} and the status of "
+              f"{v['status_changes']} (`verify.md`).", "",
+              f"| controller | checked | success at dt = {v['dt']:g} s | success at dt = {v['dt_ref']:g} s |",
+              "|---|---|---|---|"]
+        for c, w in v["success_by_combo"].items():
+            L.append(f"| {c} | {w['n']} | {_f(w['success_rate'])} | {_f(w['success_rate_ref'])} |")
     if s["paired"]:
         L += ["", "| pair | successes only of the first | only of the second | both |", "|---|---|---|---|"]
         for k, v in s["paired"].items():
