@@ -25,7 +25,7 @@ from smojax.controllers import (
     get_controller,
     register_controller,
 )
-from smojax.engine.devices import use_host_devices
+from smojax.engine.runtime import use_compile_cache, use_host_devices
 from smojax.engine.metrics import DIFFERENTIABLE, METRICS, Bands, MetricInfo, Metrics
 from smojax.engine.params import GainSet, InitialState, Params, SimConfig, default_params
 from smojax.engine.paths import get_leaf, leaf_table, set_leaf
@@ -120,4 +120,5 @@ __all__ = [
     "load_sweep",
     "run_sweep",
     "use_host_devices",
+    "use_compile_cache",
 ]

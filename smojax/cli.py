@@ -47,6 +47,8 @@ def _fraction(text: str) -> float:
 def _devices_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", type=_positive_int, default=None, metavar="N",
                    help="host (CPU) devices to shard batches over (default: one per core, or XLA_FLAGS' count)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not keep compiled programs on disk (default: in ~/.cache/smojax/jax, or $SMOJAX_CACHE_DIR)")
 
 
 def _plugin_arg(p: argparse.ArgumentParser) -> None:
@@ -300,9 +302,11 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")  # files only, no display needed
     import jax
 
-    from smojax.engine.devices import use_host_devices
+    from smojax.engine.runtime import use_compile_cache, use_host_devices
 
     use_host_devices(getattr(args, "devices", None))  # before any JAX computation
+    if not getattr(args, "no_compile_cache", True):
+        use_compile_cache()
     jax.config.update("jax_enable_x64", True)
     from smojax.studies.files import ConfigError
 

@@ -74,3 +74,21 @@ def test_importing_smojax_runs_no_jax_computation():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "3"
+
+
+def _cache_files(d):
+    return sorted(p for p in d.rglob("*") if p.is_file())
+
+
+def test_the_same_sweep_twice_compiles_once(tmp_path):
+    (tmp_path / "s.toml").write_text(SWEEP)
+    cache = tmp_path / "cache"
+    env = dict(os.environ, SMOJAX_CACHE_DIR=str(cache))
+    _run(tmp_path, "first", env=env)
+    first = _cache_files(cache)
+    assert first, "the first run stores its compiled programs"
+    _run(tmp_path, "second", env=env)
+    assert _cache_files(cache) == first  # the second run found them: nothing new compiled
+    off = tmp_path / "off"
+    _run(tmp_path, "third", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off)))
+    assert not off.exists() or not _cache_files(off)

@@ -138,6 +138,63 @@ def compile(config: SimConfig, batched: bool = False) -> Callable[[Params], SimR
     return _cached(config, bool(batched))
 
 
+class Segmented(NamedTuple):
+    """A run cut into time segments, each a compiled call (progress inside a long run).
+
+    ``carry = start(params)``; ``carry = advance(params, carry)`` ``n_segments`` times (each
+    ``segment_steps`` steps); ``finish(carry) -> SimResult``. The steps are the same as in
+    :func:`run`, so the result is the same.
+    """
+
+    start: Callable
+    advance: Callable
+    finish: Callable
+    n_segments: int
+    segment_steps: int
+
+
+def segment_steps(n_steps: int, target: int = 20) -> int:
+    """Steps per segment: a divisor of ``n_steps`` giving about ``target`` segments (5 to 100),
+    or ``n_steps`` (one segment) when there is none."""
+    best = n_steps
+    for k in range(5, 101):
+        if n_steps % k == 0 and abs(k - target) < abs(n_steps // best - target):
+            best = n_steps // k
+    return best
+
+
+@functools.lru_cache(maxsize=64)
+def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20) -> Segmented:
+    """The run of ``config`` as jitted segments (no trajectories: ``save_every`` must be ``None``).
+
+    Raises:
+      ValueError: with ``save_every`` set, or float64 without x64.
+    """
+    resolve_dtype(config.dtype)
+    if config.save_every is not None:
+        raise ValueError("compile_segmented: needs SimConfig.save_every = None (use compile() for trajectories)")
+    seg = segment_steps(config.n_steps, target)
+    dtype = jnp.dtype(config.dtype)
+
+    def start(p):
+        p = cast_tree(p, dtype)
+        return initial_carry(p, config, metrics_init(dtype))
+
+    def advance(p, carry):
+        p = cast_tree(p, dtype)
+        step = make_step(p, config)
+        return jax.lax.scan(lambda c, _: (step(c, None)[0], None), carry, None, length=seg)[0]
+
+    def finish(carry):
+        n, x, acc, status, t_fail, _ = carry
+        return SimResult(finalize(acc, config.dt, config.space), status, t_fail, x, None)
+
+    fns = (start, advance, finish)
+    if batched:
+        fns = tuple(jax.vmap(f) for f in fns)
+    return Segmented(*(jax.jit(f) for f in fns), config.n_steps // seg, seg)
+
+
 def simulate(params: Params, config: SimConfig = SimConfig()) -> SimResult:
     """Simulate one setting.
 

@@ -13,7 +13,6 @@ import json
 import math
 import os
 import sys
-import time
 import warnings
 from typing import Callable
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from smojax.engine.params import Params
 from smojax.engine.simulate import compile as compile_run
+from smojax.engine.simulate import compile_segmented
 from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_json_atomic, write_npz_atomic
 from smojax.studies.files import ConfigError
 from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
@@ -52,19 +52,34 @@ def _shard_batch(batch: Params, dtype):
 
 
 def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, config=None,
-              keep: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+              keep: tuple[str, ...] | None = None,
+              on_progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
     """Simulate the settings ``rows`` (padded to ``chunk_size``); returns numpy results.
 
     Args:
       config: run with this :class:`~smojax.engine.params.SimConfig` instead of the
         combination's (the step-size check reruns settings at a refined step this way).
       keep: the metrics to return (default: the file's ``[metrics] keep``).
+      on_progress: called with the settings' worth of simulated time done after each time
+        segment (the run is then cut into segments, with the same results); a run with
+        trajectories runs in one piece.
     """
     n = len(rows)
     cfg = config or config_for(sw, combo)
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
     batch = _shard_batch(build_batch(sw, padded), np.dtype(cfg.dtype))
-    res = compile_run(cfg, batched=True)(batch)
+    if on_progress is not None and cfg.save_every is None:
+        seg = compile_segmented(cfg, batched=True)
+        carry = seg.start(batch)
+        for _ in range(seg.n_segments):
+            carry = jax.block_until_ready(seg.advance(batch, carry))
+            on_progress(n / seg.n_segments)
+        res = seg.finish(carry)
+    else:
+        res = compile_run(cfg, batched=True)(batch)
+        if on_progress is not None:
+            jax.block_until_ready(res)
+            on_progress(float(n))
     out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in (keep or sw.spec.keep)}
     out["status"] = np.asarray(res.status)[:n].astype(np.int32)
     out["t_fail"] = np.asarray(res.t_fail)[:n]
@@ -77,15 +92,13 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     return out
 
 
-def _progress(done, total, settings_done, elapsed, stream):
-    rate = settings_done / elapsed if elapsed > 0 else float("nan")
-    remaining = total - done
-    eta = remaining * (elapsed / max(done, 1))
-    width = 30
-    fill = int(width * done / max(total, 1))
-    line = f"[{'#' * fill}{'.' * (width - fill)}] chunk {done}/{total}  {rate:,.0f} settings/s  ETA {eta:,.1f} s"
-    end = "\r" if stream.isatty() and done < total else "\n"
-    print(line, end=end, file=stream, flush=True)
+def progress_bar(total: float, desc: str, unit: str = "setting"):
+    """A progress bar on stderr (tqdm) that shows settings per second and the time left."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, smoothing=0.1,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:,.0f}/{total:,.0f} {unit}s "
+                           "[{elapsed}<{remaining}, {rate_fmt}]")
 
 
 def run_sweep(
@@ -138,16 +151,17 @@ def run_sweep(
     mine = [c for c in range(man["n_chunks"]) if c % n == i]
     todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
     remove_stale_tmp(out, todo)
-    t0, done_settings = time.perf_counter(), 0
-    for k, c in enumerate(todo):
-        combo, rows = chunk_rows(sw, c, size)
-        res = run_chunk(sw, rows, size, combo)
-        write_npz_atomic(chunk_path(out, c), res)
-        done_settings += len(rows)
-        if progress:
-            _progress(k + 1, len(todo), done_settings, time.perf_counter() - t0, sys.stderr)
-        if on_chunk:
-            on_chunk(c)
+    plan_rows = [chunk_rows(sw, c, size) for c in todo]
+    bar = progress_bar(sum(len(r) for _, r in plan_rows), sw.spec.name) if progress else None
+    try:
+        for c, (combo, rows) in zip(todo, plan_rows):
+            res = run_chunk(sw, rows, size, combo, on_progress=bar.update if bar else None)
+            write_npz_atomic(chunk_path(out, c), res)
+            if on_chunk:
+                on_chunk(c)
+    finally:
+        if bar is not None:
+            bar.close()
     man["missing"] = [c for c in range(man["n_chunks"]) if not os.path.exists(chunk_path(out, c))]
     return man
 

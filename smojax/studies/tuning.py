@@ -345,12 +345,20 @@ def run(job: TuneJob, out: str, progress: bool = True) -> dict:
     U0 = tune.restart_starts(u0, spec.restarts, spec.spread, spec.seed)
     opt = tune.make_optimizer(spec.optimizer, spec.learning_rate, spec.clip, spec.schedule, spec.steps)
     t0 = time.perf_counter()
+    from smojax.studies.executor import progress_bar
+
+    bar = progress_bar(spec.steps, "tune", unit="step") if progress else None
 
     def cb(k, v):
-        if progress:
-            print(f"step {k + 1}/{spec.steps}: loss {np.array2string(v, precision=4)}  ({time.perf_counter() - t0:.1f} s)", flush=True)
+        if bar is not None:
+            bar.set_postfix_str(f"loss {np.nanmin(v):.4g}")
+            bar.update(1)
 
-    res = tune.optimise_loss(loss, U0, steps=spec.steps, optimizer=opt, mode=mode, n_samples=S, callback=cb)
+    try:
+        res = tune.optimise_loss(loss, U0, steps=spec.steps, optimizer=opt, mode=mode, n_samples=S, callback=cb)
+    finally:
+        if bar is not None:
+            bar.close()
     t_grad = time.perf_counter() - t0
     u_best = res.u_best
     candidates = {"start": u0, "tuned": u_best}

@@ -13,9 +13,12 @@ the rest, reruns them with ``dt / refine`` (and optionally another integrator), 
 
 The verdict is ``"ok"`` when no setting flips and the median change of every judged metric is
 below ``tolerance`` (default :data:`TOLERANCE`, 5 %), else ``"refine"``. Judged are the
-region's metrics and every kept metric except those that measure the discretisation itself
-(:data:`STEP_DEPENDENT`: the torque's total variation, which grows as dt shrinks while a
-sliding mode chatters); ``[verify] metrics`` names them explicitly. A setting is *next to the
+metrics the map is drawn from, the region's settling time and error (without a region:
+every kept metric except :data:`STEP_DEPENDENT`); ``[verify] metrics`` names them explicitly.
+Every kept metric's change is reported. Residual-chattering metrics (final errors, observer
+errors, the torque's total variation) scale with dt in a discretised sliding mode, so their
+relative change under dt / 2 stays of order one however small dt is: judging them would
+never certify any step. A setting is *next to the
 boundary* when a neighbour along a grid dimension (values, linspace, logspace axes) has the
 other success value, or when its settling time or error lies within :data:`MARGIN` (relative)
 of its threshold; random dimensions have no neighbours, so the margin finds them there.
@@ -162,6 +165,14 @@ def sample(sw: Sweep, ds, spec: VerifySpec) -> tuple[np.ndarray, np.ndarray]:
     return rows, edge[rows]
 
 
+def default_judged(keep: tuple[str, ...], region) -> list[str]:
+    """The metrics the verdict judges unless ``[verify] metrics`` names them: the region's two
+    (what the map is drawn from), or, without a region, every kept one but :data:`STEP_DEPENDENT`."""
+    if region is not None:
+        return [k for k in ("t_settle_s", region.err_metric) if k in keep]
+    return [k for k in keep if k not in STEP_DEPENDENT]
+
+
 def reference_config(cfg, spec: VerifySpec):
     """``cfg`` at the refined step (and reference integrator), without trajectories."""
     return dataclasses.replace(cfg, dt=cfg.dt / spec.refine, integrator=spec.integrator or cfg.integrator,
@@ -234,7 +245,7 @@ def run(sw: Sweep, ds, spec: VerifySpec, out: str, progress: bool = False) -> di
     else:
         per_combo = {}
     status_changes = int(((st0 == STATUS_OK) != (st1 == STATUS_OK)).sum())
-    judged = [k for k in (spec.metrics or [k for k in keep_here if k not in STEP_DEPENDENT]) if k in metrics]
+    judged = [k for k in (spec.metrics or default_judged(keep_here, region)) if k in metrics]
     verdict = "ok" if not flips.any() and all(metrics[k]["median_rel_change"] < spec.tolerance for k in judged) \
         else "refine"
     report = {

@@ -1,9 +1,11 @@
-"""Host devices: one XLA CPU device per core, so that a sharded batch keeps every core busy.
+"""Runtime set-up of a process: host devices (every core busy) and the persistent compile cache.
 
 XLA's CPU backend runs one program on one device largely on one core; a batch sharded
 over several host devices runs them in parallel. The number of host devices is fixed
 when JAX initialises its backends, so :func:`use_host_devices` must run before the
-first JAX computation (the CLI calls it first thing).
+first JAX computation (the CLI calls it first thing). :func:`use_compile_cache` keeps
+compiled programs on disk, so that running the same sweep file twice compiles once.
+These functions change JAX's process-wide configuration; library code never calls them.
 """
 
 from __future__ import annotations
@@ -57,3 +59,32 @@ def use_host_devices(n: int | None = None) -> int:
     if flagged:  # an explicit n overrides the environment's flag
         os.environ["XLA_FLAGS"] = _FLAG.sub(f"--xla_force_host_platform_device_count={want}", os.environ["XLA_FLAGS"])
     return want
+
+
+def default_cache_dir() -> str:
+    """``$SMOJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/smojax/jax``, else ``~/.cache/smojax/jax``."""
+    if os.environ.get("SMOJAX_CACHE_DIR"):
+        return os.environ["SMOJAX_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "smojax", "jax")
+
+
+def use_compile_cache(path: str | None = None, min_compile_s: float = 0.5) -> str:
+    """Keep compiled XLA programs in ``path`` (default :func:`default_cache_dir`) across runs.
+
+    JAX keys every entry by the program, the JAX/jaxlib versions and the device, so one
+    directory serves several machines of different kinds without mixing them up.
+
+    Args:
+      path: the cache directory (created if needed).
+      min_compile_s: programs that compile faster than this are not stored [s].
+
+    Returns:
+      The directory in use.
+    """
+    path = path or default_cache_dir()
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
