@@ -63,6 +63,9 @@ def _engine_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="run the i-th of n slices")
     p.add_argument("--chunk-size", type=_positive_int, default=None, help="settings per compiled call (default: from the file)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--dask", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run one task per chunk on Dask: a scheduler address (tcp://host:port), or none to start a "
+                        "LocalCluster of one worker process per core")
     _devices_arg(p)
     _plugin_arg(p)
 
@@ -208,6 +211,20 @@ def _finish(sw, out, man, no_plot: bool, verify_fraction=None) -> None:
             print(f"wrote {p}")
 
 
+def _run_engine(sw, args, kind: str) -> dict:
+    """The sweep's chunks on the local devices, or on Dask with ``--dask``."""
+    if args.dask is None:
+        from smojax.studies import executor
+
+        return executor.run_sweep(sw, args.out, resume=args.resume, shard=args.shard, chunk_size=args.chunk_size,
+                                  progress=not args.quiet)
+    from smojax.studies import dask_executor
+
+    return dask_executor.run_sweep(sw, args.out, kind=kind, address=None if args.dask == "local" else args.dask,
+                                   resume=args.resume, shard=args.shard, chunk_size=args.chunk_size,
+                                   progress=not args.quiet)
+
+
 def cmd_reproduce(args) -> int:
     from smojax.studies.reproduce import reproduce
 
@@ -217,13 +234,12 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from smojax.studies import executor, plan
+    from smojax.studies import plan
 
     _check_out(args.out)
     sw = plan.load(args.file, plugins=tuple(args.plugin))  # validation happens here, before any compilation
     _check_verify(sw, args.verify)
-    man = executor.run_sweep(sw, args.out, resume=args.resume, shard=args.shard,
-                             chunk_size=args.chunk_size, progress=not args.quiet)
+    man = _run_engine(sw, args, "sweep")
     _finish(sw, args.out, man, args.no_plot, args.verify)
     return 0
 
@@ -251,7 +267,7 @@ def cmd_tune(args) -> int:
 
 
 def cmd_robustness(args) -> int:
-    from smojax.studies import executor, robustness
+    from smojax.studies import robustness
     from smojax.studies.store import assemble
 
     _check_out(args.out)
@@ -261,8 +277,7 @@ def cmd_robustness(args) -> int:
         os.makedirs(args.out, exist_ok=True)
         print(f"wrote {robustness.rerun(study, args.rerun, args.out)}")
         return 0
-    man = executor.run_sweep(study.sweep, args.out, resume=args.resume, shard=args.shard,
-                             chunk_size=args.chunk_size, progress=not args.quiet)
+    man = _run_engine(study.sweep, args, "robustness")
     if man["missing"]:
         print(f"{len(man['missing'])} of {man['n_chunks']} chunks not in {args.out} yet (other shards); "
               f"join them with: smojax merge DIR... --out DIR, then rerun with --resume", file=sys.stderr)
@@ -291,6 +306,9 @@ def cmd_merge(args) -> int:
             with open(path) as f:
                 recorded += [p for p in json.load(f) if os.path.exists(p)]
     sw = plan.load(os.path.join(args.out, "sweep.toml"), plugins=tuple(dict.fromkeys(recorded + args.plugin)))
+    from smojax.studies.store import fill_zarr
+
+    fill_zarr(sw, args.out, man)
     _finish(sw, args.out, man, args.no_plot)
     return 0
 

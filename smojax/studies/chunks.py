@@ -52,7 +52,10 @@ def write_json_atomic(path: str, obj) -> None:
 
 def manifest(sw, chunk_size: int) -> dict:
     """The manifest of a :class:`~smojax.studies.plan.Sweep` cut into chunks of ``chunk_size``."""
-    n_chunks = sw.n_combos * math.ceil(sw.combo_size / chunk_size)
+    from smojax.studies.plan import chunk_block
+    from smojax.studies.plan import n_chunks as count
+
+    n_chunks = count(sw, chunk_size)
     return {
         "name": sw.spec.name,
         "digest": sw.digest,
@@ -60,18 +63,21 @@ def manifest(sw, chunk_size: int) -> dict:
         "shape": list(sw.spec.shape),
         "dims": [g for g, _ in sw.spec.groups],
         "chunk_size": chunk_size,
+        "chunk_shape": list(chunk_block(sw, chunk_size)),
         "n_chunks": n_chunks,
     }
 
 
 def load_chunks(out: str, n_chunks: int) -> dict[str, np.ndarray]:
-    """Concatenate the chunk files ``0 .. n_chunks-1`` in order."""
+    """The chunk files ``0 .. n_chunks-1`` joined, settings in row-major order."""
     parts = []
     for c in range(n_chunks):
         with np.load(chunk_path(out, c)) as z:
             parts.append({k: z[k] for k in z.files})
     keys = [k for k in parts[0] if k != "traj.t"]
     merged = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+    order = np.argsort(merged["rows"], kind="stable")  # chunks are blocks: put settings in row-major order
+    merged = {k: v[order] for k, v in merged.items()}
     if "traj.t" in parts[0]:
         merged["traj.t"] = parts[0]["traj.t"]
     return merged

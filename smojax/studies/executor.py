@@ -25,6 +25,7 @@ from smojax.engine.simulate import compile_segmented
 from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_json_atomic, write_npz_atomic
 from smojax.studies.files import ConfigError
 from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
+from smojax.studies.store import init_zarr, write_region
 
 MIN_PER_DEVICE = 2
 
@@ -92,6 +93,12 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     return out
 
 
+def finish_chunk(sw: Sweep, out: str, c: int, chunk_size: int, res: dict) -> None:
+    """Store chunk ``c``: its region of ``results.zarr``, then its chunk file (which marks it done)."""
+    write_region(sw, out, c, chunk_size, res)
+    write_npz_atomic(chunk_path(out, c), res)
+
+
 def progress_bar(total: float, desc: str, unit: str = "setting"):
     """A progress bar on stderr (tqdm) that shows settings per second and the time left."""
     from tqdm.auto import tqdm
@@ -99,6 +106,29 @@ def progress_bar(total: float, desc: str, unit: str = "setting"):
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, smoothing=0.1,
                 bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:,.0f}/{total:,.0f} {unit}s "
                            "[{elapsed}<{remaining}, {rate_fmt}]")
+
+
+def prepare_output(sw: Sweep, out: str, man: dict, resume: bool) -> None:
+    """Check ``out`` against ``man`` (same sweep and chunking to resume), then write the manifest,
+    the sweep file, the plug-in list and the empty results store (every executor does this)."""
+    os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
+    mpath = os.path.join(out, "manifest.json")
+    if os.path.exists(mpath):
+        with open(mpath) as f:
+            old = json.load(f)
+        if old != man:
+            if not resume:
+                raise ConfigError(f"{out}: holds results of another sweep or chunking ({old.get('name')}, "
+                                  f"digest {old.get('digest')}); use a new --out directory")
+            raise ConfigError(f"{out}: --resume needs the same sweep file and chunk size "
+                              f"(stored digest {old.get('digest')}, chunk {old.get('chunk_size')}; "
+                              f"now {man['digest']}, chunk {man['chunk_size']})")
+    write_json_atomic(mpath, man)
+    with open(os.path.join(out, "sweep.toml"), "w") as f:
+        f.write(sw.spec.text)
+    if sw.plugins:  # so that merge, plot and resume in another folder find the plug-ins again
+        write_json_atomic(os.path.join(out, "plugins.json"), list(sw.plugins))
+    init_zarr(sw, out, man)
 
 
 def run_sweep(
@@ -127,26 +157,10 @@ def run_sweep(
     """
     for w in sw.warnings:
         warnings.warn(w, stacklevel=2)
-    n_dev = len(jax.devices())
-    size = device_chunk_size(chunk_size or default_chunk_size(sw, n_dev), n_dev)
+    size = chunk_size or default_chunk_size(sw, 1)  # the blocks: independent of the devices
+    compiled = device_chunk_size(size, len(jax.devices()))  # each call padded for the devices
     man = manifest(sw, size)
-    os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
-    mpath = os.path.join(out, "manifest.json")
-    if os.path.exists(mpath):
-        with open(mpath) as f:
-            old = json.load(f)
-        if old != man:
-            if not resume:
-                raise ConfigError(f"{out}: holds results of another sweep or chunking ({old.get('name')}, "
-                                  f"digest {old.get('digest')}); use a new --out directory")
-            raise ConfigError(f"{out}: --resume needs the same sweep file and chunk size "
-                              f"(stored digest {old.get('digest')}, chunk {old.get('chunk_size')}; "
-                              f"now {man['digest']}, chunk {man['chunk_size']})")
-    write_json_atomic(mpath, man)
-    with open(os.path.join(out, "sweep.toml"), "w") as f:
-        f.write(sw.spec.text)
-    if sw.plugins:  # so that merge, plot and resume in another folder find the plug-ins again
-        write_json_atomic(os.path.join(out, "plugins.json"), list(sw.plugins))
+    prepare_output(sw, out, man, resume)
     i, n = shard
     mine = [c for c in range(man["n_chunks"]) if c % n == i]
     todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
@@ -155,8 +169,8 @@ def run_sweep(
     bar = progress_bar(sum(len(r) for _, r in plan_rows), sw.spec.name) if progress else None
     try:
         for c, (combo, rows) in zip(todo, plan_rows):
-            res = run_chunk(sw, rows, size, combo, on_progress=bar.update if bar else None)
-            write_npz_atomic(chunk_path(out, c), res)
+            res = run_chunk(sw, rows, compiled, combo, on_progress=bar.update if bar else None)
+            finish_chunk(sw, out, c, size, res)
             if on_chunk:
                 on_chunk(c)
     finally:

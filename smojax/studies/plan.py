@@ -311,10 +311,48 @@ def default_chunk_size(sw: Sweep, n_devices: int) -> int:
     return int(math.ceil(size / n_devices) * n_devices)  # the executor adds its per-device minimum
 
 
+def chunk_block(sw: Sweep, chunk_size: int) -> tuple[int, ...]:
+    """The shape of one chunk over the sweep's dimensions: a rectangular block of at most
+    ``chunk_size`` settings, whole in the trailing dimensions, within one static combination.
+
+    Blocks tile the grid, so every chunk owns a rectangular region of the results store
+    (:mod:`smojax.studies.store`), which writers fill without overlapping.
+    """
+    shape = tuple(sw.spec.shape)
+    if not shape:
+        return ()
+    m = len(sw.spec.static_shape)
+    for k in range(m, len(shape) + 1):
+        trail = math.prod(shape[k:])
+        if trail <= chunk_size:
+            break
+    if k == m:  # a whole static combination fits
+        return (1,) * m + shape[m:]
+    j = k - 1
+    return (1,) * j + (min(chunk_size // trail, shape[j]),) + shape[k:]
+
+
+def chunk_grid(sw: Sweep, chunk_size: int) -> tuple[int, ...]:
+    """How many blocks tile each dimension."""
+    return tuple(math.ceil(n / b) for n, b in zip(sw.spec.shape, chunk_block(sw, chunk_size)))
+
+
+def n_chunks(sw: Sweep, chunk_size: int) -> int:
+    return math.prod(chunk_grid(sw, chunk_size))
+
+
+def chunk_region(sw: Sweep, c: int, chunk_size: int) -> tuple[slice, ...]:
+    """The index ranges (one slice per dimension) of chunk ``c``'s block."""
+    block, grid = chunk_block(sw, chunk_size), chunk_grid(sw, chunk_size)
+    idx = np.unravel_index(c, grid) if grid else ()
+    return tuple(slice(int(i) * b, min((int(i) + 1) * b, n)) for i, b, n in zip(idx, block, sw.spec.shape))
+
+
 def chunk_rows(sw: Sweep, c: int, chunk_size: int) -> tuple[int, np.ndarray]:
-    """The static combination and the setting numbers of chunk ``c``."""
-    per = math.ceil(sw.combo_size / chunk_size)
-    combo, k = divmod(c, per)
-    lo = combo * sw.combo_size + k * chunk_size
-    hi = min(lo + chunk_size, (combo + 1) * sw.combo_size)
-    return combo, np.arange(lo, hi)
+    """The static combination and the setting numbers (row-major, ascending) of chunk ``c``."""
+    region = chunk_region(sw, c, chunk_size)
+    if not region:
+        return 0, np.arange(1)
+    grids = np.meshgrid(*[np.arange(s.start, s.stop) for s in region], indexing="ij")
+    rows = np.ravel_multi_index([g.reshape(-1) for g in grids], sw.spec.shape)
+    return int(rows[0] // sw.combo_size), rows.astype(np.int64)

@@ -36,37 +36,12 @@ def _versions() -> dict:
             "xarray": xarray.__version__, "python": platform.python_version()}
 
 
-def assemble(sw: Sweep, out: str, man: dict):
-    """Build the dataset from complete chunks, write ``results.nc`` and ``results.csv``."""
+def _attrs(sw: Sweep, man: dict) -> dict:
     import jax
-    import xarray as xr
 
-    data = load_chunks(out, man["n_chunks"])
-    rows = data["rows"]
-    if not np.array_equal(rows, np.arange(sw.size)):
-        raise ConfigError(f"{out}: chunk files do not cover settings 0..{sw.size - 1} exactly")
     spec = sw.spec
-    dims = [g for g, _ in spec.groups]
-    shape = spec.shape or ()
-    coords = {}
-    for ax in spec.axes:
-        vals = np.asarray(ax.values)
-        coords[ax.name] = ((ax.group,), vals, {"path": ax.path, "kind": ax.kind, "log": int(ax.log)})
-    variables = {}
-    for k in spec.keep:
-        info = METRICS[k]
-        variables[k] = (dims, data[f"metric.{k}"].reshape(shape), {"units": info.units, "long_name": info.long_name})
-    variables["status"] = (dims, data["status"].reshape(shape).astype(np.int32),
-                           {"flag_values": " ".join(map(str, STATUS_NAMES)),
-                            "flag_meanings": " ".join(STATUS_NAMES.values()), "long_name": "per-setting status"})
-    variables["t_fail"] = (dims, data["t_fail"].reshape(shape), {"units": "s", "long_name": "time of failure (inf when ok)"})
-    if "traj.eps" in data:
-        t = data["traj.t"]
-        variables["traj_eps_m"] = (dims + ["time", "coord"], data["traj.eps"].reshape(shape + data["traj.eps"].shape[1:]))
-        variables["traj_e_rad"] = (dims + ["time", "coord"], data["traj.e"].reshape(shape + data["traj.e"].shape[1:]))
-        coords["time"] = (("time",), t, {"units": "s"})
     dev = jax.devices()
-    attrs = {
+    return {
         "sweep_name": spec.name,
         "sweep_file": spec.text,
         "sweep_digest": sw.digest,
@@ -79,12 +54,144 @@ def assemble(sw: Sweep, out: str, man: dict):
         "dtype": sw.config.dtype,
         "chunk_size": man["chunk_size"],
     }
-    ds = xr.Dataset(variables, coords={k: v for k, v in coords.items()}, attrs=attrs)
+
+
+def _traj_time(sw: Sweep) -> np.ndarray:
+    """The trajectory sample times, computed as the run computes them (same bits)."""
+    import jax.numpy as jnp
+
+    cfg = sw.config
+    k = cfg.save_every
+    return np.asarray(jnp.arange(cfg.n_steps // k, dtype=jnp.dtype(cfg.dtype)) * (k * cfg.dt))
+
+
+def layout(sw: Sweep) -> dict:
+    """``{variable: (chunk-file key, extra dims, extra shape, dtype, attrs)}`` of the results."""
+    float_t = np.dtype(sw.config.dtype)
+    out = {}
+    for k in sw.spec.keep:
+        info = METRICS[k]
+        out[k] = (f"metric.{k}", [], (), float_t, {"units": info.units, "long_name": info.long_name})
+    out["status"] = ("status", [], (), np.dtype(np.int32),
+                     {"flag_values": " ".join(map(str, STATUS_NAMES)), "flag_meanings": " ".join(STATUS_NAMES.values()),
+                      "long_name": "per-setting status"})
+    out["t_fail"] = ("t_fail", [], (), float_t, {"units": "s", "long_name": "time of failure (inf when ok)"})
+    if sw.config.save_every:
+        n_t = sw.config.n_steps // sw.config.save_every
+        out["traj_eps_m"] = ("traj.eps", ["time", "coord"], (n_t, 2), float_t, {})
+        out["traj_e_rad"] = ("traj.e", ["time", "coord"], (n_t, 2), float_t, {})
+    return out
+
+
+def _dataset(sw: Sweep, man: dict, arrays: dict):
+    """The labelled dataset from ``{chunk-file key: (N, ...) array}`` (or full-shape dask arrays)."""
+    import xarray as xr
+
+    spec = sw.spec
+    dims = [g for g, _ in spec.groups]
+    shape = spec.shape or ()
+    coords = {}
+    for ax in spec.axes:
+        coords[ax.name] = ((ax.group,), np.asarray(ax.values), {"path": ax.path, "kind": ax.kind, "log": int(ax.log)})
+    variables = {}
+    for name, (key, extra_dims, extra_shape, _, attrs) in layout(sw).items():
+        a = arrays[key]
+        variables[name] = (dims + extra_dims, a.reshape(shape + tuple(extra_shape)), attrs)
+    if sw.config.save_every:
+        coords["time"] = (("time",), _traj_time(sw), {"units": "s"})
+    return xr.Dataset(variables, coords=coords, attrs=_attrs(sw, man))
+
+
+def assemble(sw: Sweep, out: str, man: dict):
+    """Build the dataset from complete chunks, write the exports ``results.nc`` and ``results.csv``."""
+    data = load_chunks(out, man["n_chunks"])
+    rows = data["rows"]
+    if not np.array_equal(rows, np.arange(sw.size)):
+        raise ConfigError(f"{out}: chunk files do not cover settings 0..{sw.size - 1} exactly")
+    data = {k: (v.astype(np.int32) if k == "status" else v) for k, v in data.items()}
+    ds = _dataset(sw, man, data)
     tmp = os.path.join(out, f".{DATASET}.tmp")
     ds.to_netcdf(tmp, engine="scipy")
     os.replace(tmp, os.path.join(out, DATASET))
     write_table(sw, data, os.path.join(out, TABLE))
     return ds
+
+
+# ----------------------------------------------------------------------------- the Zarr store
+
+ZARR = "results.zarr"
+
+
+def _fill(dtype):
+    return np.iinfo(dtype).min if np.issubdtype(dtype, np.integer) else np.nan
+
+
+def init_zarr(sw: Sweep, out: str, man: dict, wait_s: float = 120.0) -> str:
+    """Write the store's layout once (dimensions, coordinates, attributes, empty variables).
+
+    Its storage chunks are the sweep's chunk blocks, so every chunk owns whole storage chunks
+    and writers never overlap. Shard jobs sharing ``out`` race here: one creates it (an
+    exclusive lock file decides who), the others wait for it, at most ``wait_s`` seconds.
+    """
+    import time
+
+    import dask.array as da
+
+    from smojax.studies.plan import chunk_block
+
+    path = os.path.join(out, ZARR)
+    done = os.path.join(out, f".{ZARR}.ready")
+    if os.path.exists(done):
+        return path
+    lock = os.path.join(out, f".{ZARR}.lock")
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        t0 = time.monotonic()
+        while not os.path.exists(done):
+            if time.monotonic() - t0 > wait_s:
+                raise ConfigError(f"{out}: {lock} exists but the store was not finished within {wait_s:g} s; "
+                                  "if no other job is writing it, delete the lock and rerun") from None
+            time.sleep(0.2)
+        return path
+    os.close(fd)
+    block = tuple(chunk_block(sw, man["chunk_size"]))
+    shape = tuple(sw.spec.shape)
+    arrays, encoding = {}, {}
+    for name, (key, _, extra_shape, dtype, _) in layout(sw).items():
+        full, chunks = shape + tuple(extra_shape), block + tuple(extra_shape)
+        arrays[key] = da.full(full, _fill(dtype), dtype=dtype, chunks=chunks or -1)
+        encoding[name] = {"chunks": chunks} if chunks else {}
+    ds = _dataset(sw, man, arrays)  # reshapes to the same shape: the dask chunks stay the blocks
+    ds.to_zarr(path, mode="w", compute=False, encoding=encoding, consolidated=True, zarr_format=2)
+    with open(done, "w") as f:
+        f.write("ready\n")
+    return path
+
+
+def write_region(sw: Sweep, out: str, c: int, chunk_size: int, res: dict) -> None:
+    """Write chunk ``c``'s results (a chunk file's arrays) into its region of the store."""
+    import xarray as xr
+
+    from smojax.studies.plan import chunk_region
+
+    region = chunk_region(sw, c, chunk_size)
+    dims = [g for g, _ in sw.spec.groups]
+    block = tuple(s.stop - s.start for s in region)
+    variables = {}
+    for name, (key, extra_dims, extra_shape, dtype, _) in layout(sw).items():
+        a = np.asarray(res[key]).astype(dtype, copy=False)
+        variables[name] = (dims + extra_dims, a.reshape(block + tuple(extra_shape)))
+    ds = xr.Dataset(variables)
+    ds.to_zarr(os.path.join(out, ZARR), region={d: s for d, s in zip(dims, region)} if dims else "auto",
+               consolidated=False, zarr_format=2)
+
+
+def open_zarr(out: str):
+    """Open ``out/results.zarr`` as an xarray Dataset (lazy)."""
+    import xarray as xr
+
+    return xr.open_zarr(os.path.join(out, ZARR))
 
 
 def _cell(v) -> str:
@@ -152,3 +259,12 @@ def merge(sources: list[str], out: str) -> dict:
                     os.replace(dst + ".tmp", dst)
     first["missing"] = [c for c in range(first["n_chunks"]) if not os.path.exists(chunk_path(out, c))]
     return first
+
+
+def fill_zarr(sw: Sweep, out: str, man: dict) -> None:
+    """Write every chunk file of ``out`` into its region of ``out/results.zarr`` (after a merge)."""
+    init_zarr(sw, out, man)
+    for c in range(man["n_chunks"]):
+        if os.path.exists(chunk_path(out, c)):
+            with np.load(chunk_path(out, c)) as z:
+                write_region(sw, out, c, man["chunk_size"], {k: z[k] for k in z.files})

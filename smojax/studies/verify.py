@@ -19,8 +19,8 @@ Every kept metric's change is reported. Residual-chattering metrics (final error
 errors, the torque's total variation) scale with dt in a discretised sliding mode, so their
 relative change under dt / 2 stays of order one however small dt is: judging them would
 never certify any step. A setting is *next to the
-boundary* when a neighbour along a grid dimension (values, linspace, logspace axes) has the
-other success value, or when its settling time or error lies within :data:`MARGIN` (relative)
+boundary* when a neighbour along a grid dimension (values, linspace, logspace axes; not the
+static ``config.*`` axes such as the controller) has the other success value, or when its settling time or error lies within :data:`MARGIN` (relative)
 of its threshold; random dimensions have no neighbours, so the margin finds them there.
 
 The main results are never touched: the sample's results go to ``DIR/verify.json``,
@@ -136,9 +136,10 @@ def boundary(sw: Sweep, ds) -> np.ndarray:
     shape = sw.spec.shape or (1,)
     g = good.reshape(shape)
     edge = np.zeros(shape, bool)
-    kinds = {a.group: a.kind for a in sw.spec.axes}
+    kinds = {a.group: ("static" if a.static else a.kind) for a in sw.spec.axes}
     for d, (group, length) in enumerate(sw.spec.groups):
-        if kinds.get(group) == "random" or length < 2:
+        # random draws have no neighbours; static axes (controllers, variants) are not a continuum
+        if kinds.get(group) in ("random", "static") or length < 2:
             continue
         lo = [slice(None)] * len(shape)
         hi = [slice(None)] * len(shape)
