@@ -176,14 +176,14 @@ def _check_verify(sw, fraction) -> None:
     parse_verify(sw.spec.file, sw.spec.extra.get("verify"), sw.spec.seed, fraction)
 
 
-def _verify(sw, ds, out, fraction, default=None) -> dict | None:
+def _verify(sw, ds, out, fraction, default=None, max_flips=0.0) -> dict | None:
     """The step-size check of a finished run, when asked for (``--verify``, ``[verify]`` or ``default``)."""
     from smojax.studies import verify
 
     tab = sw.spec.extra.get("verify")
     if fraction is None and (tab is None or "fraction" not in tab) and default is not None:
         fraction = default
-    spec = verify.parse_verify(sw.spec.file, tab, sw.spec.seed, fraction)
+    spec = verify.parse_verify(sw.spec.file, tab, sw.spec.seed, fraction, max_flips)
     if spec is None:
         return None
     report = verify.run(sw, ds, spec, out)
@@ -283,7 +283,8 @@ def cmd_robustness(args) -> int:
               f"join them with: smojax merge DIR... --out DIR, then rerun with --resume", file=sys.stderr)
         return 0
     ds = assemble(study.sweep, args.out, man)
-    report = _verify(study.sweep, ds, args.out, args.verify, default=robustness.VERIFY_DEFAULT)
+    report = _verify(study.sweep, ds, args.out, args.verify, default=robustness.VERIFY_DEFAULT,
+                     max_flips=robustness.VERIFY_MAX_FLIPS)
     s = robustness.write_report(study, ds, args.out, verify=report)
     for c, v in s["controllers"].items():
         lo, hi = v["success_ci95"]

@@ -100,6 +100,7 @@ def test_relative_change_handles_infinite_and_missing_values():
     ("fraction = 0.1\nintegrator = \"rk5\"", "verify.integrator: got 'rk5'"),
     ("fraction = 0.1\nmetrics = [\"t_setle_s\"]", "did you mean 't_settle_s'"),
     ("fractoin = 0.1", "unknown key (did you mean 'fraction'?)"),
+    ("fraction = 0.1\nmax_flips = 1.5", "verify.max_flips: got 1.5; a share of the settings in [0, 1)"),
 ])
 def test_bad_verify_tables_are_refused_before_running(tmp_path, table, needle):
     f = tmp_path / "v.toml"

@@ -39,6 +39,7 @@ from smojax.controllers import controllers
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
 VERIFY_DEFAULT = 0.02  # share of the samples away from the boundary rechecked at dt / 2 unless told otherwise
+VERIFY_MAX_FLIPS = 0.001  # samples allowed to change sides: 0.1 %, below a 10^4-sample Wilson interval's width
 _Z95 = 1.959963984540054
 
 

@@ -11,8 +11,9 @@ the rest, reruns them with ``dt / refine`` (and optionally another integrator), 
 * ``region_flips``: settings whose success (status ok, ``t_settle_s <= t_max_s``,
   ``err_metric <= err_max``) differs between the steps.
 
-The verdict is ``"ok"`` when no setting flips and the median change of every judged metric is
-below ``tolerance`` (default :data:`TOLERANCE`, 5 %), else ``"refine"``. Judged are the
+The verdict is ``"ok"`` when no setting flips (a robustness study allows ``max_flips``, by
+default 0.1 % of its samples, below its confidence intervals' resolution) and the median change
+of every judged metric is below ``tolerance`` (default :data:`TOLERANCE`, 5 %), else ``"refine"``. Judged are the
 metrics the map is drawn from, the region's settling time and error (without a region:
 every kept metric except :data:`STEP_DEPENDENT`); ``[verify] metrics`` names them explicitly.
 Every kept metric's change is reported. Residual-chattering metrics (final errors, observer
@@ -41,7 +42,7 @@ from smojax.studies.chunks import write_json_atomic, write_npz_atomic
 from smojax.studies.files import check_number, did_you_mean, rule_error
 from smojax.studies.plan import Sweep, config_for
 
-VERIFY_KEYS = ("fraction", "refine", "integrator", "tolerance", "metrics")
+VERIFY_KEYS = ("fraction", "refine", "integrator", "tolerance", "metrics", "max_flips")
 # Metrics that measure the discretisation itself (the total variation of a chattering torque
 # grows as dt shrinks): reported, never judged unless a file names them in [verify] metrics.
 STEP_DEPENDENT = ("tv_tau_Nm", "tv_smooth_Nm")
@@ -63,9 +64,10 @@ class VerifySpec:
     tolerance: float = TOLERANCE
     seed: int = 0
     metrics: tuple[str, ...] | None = None
+    max_flips: float = 0.0
 
 
-def parse_verify(file: str, tab, seed: int, fraction: float | None = None) -> VerifySpec | None:
+def parse_verify(file: str, tab, seed: int, fraction: float | None = None, max_flips: float = 0.0) -> VerifySpec | None:
     """The ``[verify]`` table of a file, with ``fraction`` (``--verify``) overriding its own.
 
     Returns ``None`` when there is nothing to check (no table and no ``fraction``, or 0).
@@ -107,7 +109,10 @@ def parse_verify(file: str, tab, seed: int, fraction: float | None = None) -> Ve
             if m not in METRICS:
                 raise rule_error(file, "verify.metrics", m, f"unknown metric{did_you_mean(str(m), METRICS)}")
         judged = tuple(judged)
-    return VerifySpec(frac, refine, integ, tol, int(seed), judged)
+    flips = float(check_number(file, "verify.max_flips", tab.get("max_flips", max_flips)))
+    if not 0 <= flips < 1:
+        raise rule_error(file, "verify.max_flips", flips, "a share of the settings in [0, 1)")
+    return VerifySpec(frac, refine, integ, tol, int(seed), judged, flips)
 
 
 def success(status, t_settle, err, region) -> np.ndarray:
@@ -247,8 +252,8 @@ def run(sw: Sweep, ds, spec: VerifySpec, out: str, progress: bool = False) -> di
         per_combo = {}
     status_changes = int(((st0 == STATUS_OK) != (st1 == STATUS_OK)).sum())
     judged = [k for k in (spec.metrics or default_judged(keep_here, region)) if k in metrics]
-    verdict = "ok" if not flips.any() and all(metrics[k]["median_rel_change"] < spec.tolerance for k in judged) \
-        else "refine"
+    verdict = "ok" if flips.sum() <= spec.max_flips * sw.size and all(
+        metrics[k]["median_rel_change"] < spec.tolerance for k in judged) else "refine"
     report = {
         "verdict": verdict,
         "fraction": spec.fraction,
@@ -261,6 +266,7 @@ def run(sw: Sweep, ds, spec: VerifySpec, out: str, progress: bool = False) -> di
         "integrator": cfg.integrator,
         "integrator_ref": spec.integrator or cfg.integrator,
         "tolerance": spec.tolerance,
+        "max_flips": spec.max_flips,
         "seed": spec.seed,
         "metrics": metrics,
         "judged_metrics": judged,
@@ -315,7 +321,8 @@ def markdown(r: dict) -> str:
         "",
         f"- region flips (success changed): **{r['region_flips']}**",
         f"- status changes (ok <-> not ok): {r['status_changes']}",
-        f"- verdict rule: no flips and the median relative change of every judged metric below {100 * r['tolerance']:g} %",
+        f"- verdict rule: at most {100 * r['max_flips']:g} % of the settings flip and the median relative change "
+        f"of every judged metric is below {100 * r['tolerance']:g} %",
         "",
         "| metric | median change | max change |",
         "|---|---|---|",
