@@ -216,6 +216,12 @@ def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel, temp) -> ErrAcc:
     )
 
 
+def _sum4(x: Array) -> Array:
+    """The sum of a (2, 2) array in one fixed order. ``jnp.sum`` leaves the order to XLA, which
+    can change it with the batch size or the device partitioning (a last-bit difference)."""
+    return (x[0, 0] + x[0, 1]) + (x[1, 0] + x[1, 1])
+
+
 def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
     """Fold the diagnostics of one sample (time ``t``) into the accumulator."""
     n = acc.n
@@ -226,8 +232,8 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
     kin = jnp.max(jnp.sqrt(jnp.sum(d.xtilde**2, axis=-1))) * 1e3
     zero = jnp.zeros_like(obs)
     diff = d.tau - acc.tau_prev
-    dtau = jnp.where(n > 0, jnp.sum(jnp.abs(diff)), zero)
-    dtau_s = jnp.where(n > 0, jnp.sum(jnp.sqrt(diff**2 + bands.tv_eps**2) - bands.tv_eps), zero)
+    dtau = jnp.where(n > 0, _sum4(jnp.abs(diff)), zero)
+    dtau_s = jnp.where(n > 0, _sum4(jnp.sqrt(diff**2 + bands.tv_eps**2) - bands.tv_eps), zero)
     return Acc(
         n=n + 1,
         task=task,
@@ -237,7 +243,7 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
         obs_max=jnp.maximum(acc.obs_max, jnp.where(late, obs, zero)),
         kin_sum=acc.kin_sum + jnp.where(late, kin, zero),
         kin_max=jnp.maximum(acc.kin_max, jnp.where(late, kin, zero)),
-        effort=acc.effort + jnp.sum(d.tau**2) * dt,
+        effort=acc.effort + _sum4(d.tau**2) * dt,
         tv=acc.tv + dtau,
         tv_smooth=acc.tv_smooth + dtau_s,
         tau_peak=jnp.maximum(acc.tau_peak, jnp.max(jnp.abs(d.tau))),

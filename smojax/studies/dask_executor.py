@@ -37,6 +37,9 @@ def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str) -
         threads = get_worker().state.nthreads
     except (ImportError, ValueError, AttributeError):
         threads = None
+    if threads == 1 and "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+        # one worker per core: XLA's own thread pool would oversubscribe the cores
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
     use_host_devices(threads)
     jax.config.update("jax_enable_x64", True)
     if kind == "robustness":

@@ -41,15 +41,20 @@ def device_chunk_size(size: int, n_devices: int) -> int:
     return int(per * n_devices)
 
 
-def _shard_batch(batch: Params, dtype):
-    devices = jax.devices()
-    batch = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else x, batch)
-    if len(devices) == 1:
-        return jax.device_put(batch, devices[0])
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+def _per_device(batch: Params, dtype) -> list:
+    """``batch`` cut into one equal part per local device, each placed on its device.
 
-    mesh = Mesh(np.array(devices), ("batch",))
-    return jax.device_put(batch, NamedSharding(mesh, PartitionSpec("batch")))
+    Every device then runs the same single-device program as a one-device run would, so a
+    setting's results do not depend on the device count (SPMD partitioning of one program
+    can reorder arithmetic and change last bits).
+    """
+    devices = jax.devices()
+    batch = jax.tree_util.tree_map(
+        lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else np.asarray(x), batch)
+    size = jax.tree_util.tree_leaves(batch)[0].shape[0]
+    per = size // len(devices)
+    return [jax.device_put(jax.tree_util.tree_map(lambda x, i=i: x[i * per:(i + 1) * per], batch), d)
+            for i, d in enumerate(devices)]
 
 
 def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, config=None,
@@ -68,19 +73,21 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     n = len(rows)
     cfg = config or config_for(sw, combo)
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
-    batch = _shard_batch(build_batch(sw, padded), np.dtype(cfg.dtype))
+    parts = _per_device(build_batch(sw, padded), np.dtype(cfg.dtype))
     if on_progress is not None and cfg.save_every is None:
         seg = compile_segmented(cfg, batched=True)
-        carry = seg.start(batch)
+        carries = [seg.start(b) for b in parts]
         for _ in range(seg.n_segments):
-            carry = jax.block_until_ready(seg.advance(batch, carry))
+            carries = jax.block_until_ready([seg.advance(b, c) for b, c in zip(parts, carries)])
             on_progress(n / seg.n_segments)
-        res = seg.finish(carry)
+        outs = [seg.finish(c) for c in carries]
     else:
-        res = compile_run(cfg, batched=True)(batch)
+        f = compile_run(cfg, batched=True)
+        outs = [f(b) for b in parts]  # dispatched asynchronously: the devices run at once
         if on_progress is not None:
-            jax.block_until_ready(res)
+            jax.block_until_ready(outs)
             on_progress(float(n))
+    res = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
     out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in (keep or sw.spec.keep)}
     out["status"] = np.asarray(res.status)[:n].astype(np.int32)
     out["t_fail"] = np.asarray(res.t_fail)[:n]
