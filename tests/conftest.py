@@ -9,3 +9,7 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 # The CLI keeps compiled programs on disk; the suite's subprocesses share one cache of their
 # own (never the user's), which also spares them recompiling the same small sweeps.
 os.environ.setdefault("SMOJAX_CACHE_DIR", tempfile.mkdtemp(prefix="smojax-test-cache-"))
+# Subprocesses run on one host device unless a test asks for more (tests/test_devices.py checks
+# the default of one per core, and that the count changes no result): every extra device
+# compiles the same program once more, which the suite's many small runs would pay each time.
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")

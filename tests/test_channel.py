@@ -121,7 +121,7 @@ def test_compiling_out_unused_plant_errors_and_saturation_is_exact(name):
 
 
 def test_sweep_loader_compiles_out_only_what_the_file_never_sets(tmp_path):
-    from smojax.studies import chunks, executor, plan
+    from smojax.studies import plan
 
     base = '[sweep]\nname = "x"\nscenario = "s1"\n'
     f = tmp_path / "a.toml"

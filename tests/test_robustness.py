@@ -10,7 +10,7 @@ import pytest
 
 from smojax import scenario
 from smojax.studies import robustness
-from smojax.studies import chunks, executor, plan
+from smojax.studies import executor
 from smojax.studies.files import ConfigError
 from smojax.studies.store import assemble
 from smojax.engine.simulate import broadcast_params, simulate_batch

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from smojax import scenario
-from smojax.studies import chunks, executor, plan
+from smojax.studies import plan
 from smojax.engine import gradients as tune
 from smojax.studies import tuning as tune_job
 from smojax.studies.files import ConfigError

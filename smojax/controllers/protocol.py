@@ -163,7 +163,7 @@ def _check(c: Controller) -> None:
         _fail("variants", c.variants, "a non-empty tuple of names")
     for v in c.variants:
         if c.space_of(v) not in SPACES:
-            _fail("space", c.space, f"'joint' or 'task' (or a mapping of every variant to one)")
+            _fail("space", c.space, "'joint' or 'task' (or a mapping of every variant to one)")
     for f in ("torque", "init", "default_gains"):
         if not callable(getattr(c, f)):
             _fail(f, getattr(c, f), "a function")
