@@ -13,7 +13,7 @@ other's) and reports
   interpreter, JAX, the compiled code and the buffers),
 
 for forward mode (``jax.jacfwd``, three trainables: no tape) and reverse mode
-(``jax.grad`` through the segment-checkpointed scan of :mod:`smojax.tune`, tape
+(``jax.grad`` through the segment-checkpointed scan of :mod:`smojax.engine.gradients`, tape
 ``O(sqrt(N))`` carries), and for contrast reverse mode without checkpointing when
 ``--no-remat-too`` is not given and its analysis fits (it is only compiled, not run).
 """
