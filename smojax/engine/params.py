@@ -84,11 +84,6 @@ class GainSet:
     def __repr__(self):
         return "GainSet(" + ", ".join(f"{k}={v!r}" for k, v in self.items()) + ")"
 
-    def __eq__(self, other):
-        return isinstance(other, GainSet) and self._keys == other._keys and self._values == other._values
-
-    __hash__ = None
-
     def tree_flatten(self):
         return self._values, self._keys
 

@@ -50,6 +50,10 @@ def use_host_devices(n: int | None = None) -> int:
     want = n or _affinity_cores()
     try:
         jax.config.update("jax_num_cpu_devices", want)
+    except AttributeError:  # a JAX without that option: the XLA flag, read when the backend starts
+        flags = _FLAG.sub("", os.environ.get("XLA_FLAGS", "")).strip()
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={want}".strip()
+        return want
     except RuntimeError:  # JAX has computed already: the count is fixed for this process
         have = len(jax.devices("cpu"))
         if n is not None and have != n:
