@@ -14,6 +14,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
+from smojax._types import STATUS_OK
 from smojax.engine.metrics import label
 
 ROBOTS = ("local", "remote")
@@ -241,7 +242,7 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
         raise ValueError("fig_region: the sweep has no swept dimension")
     x = x or dims[0]
     y = y or (dims[1] if len(dims) > 1 else None)
-    ok = np.asarray(ds["status"].values) == 0
+    ok = np.asarray(ds["status"].values) == STATUS_OK
     val = np.where(ok, np.asarray(ds[metric].values, dtype=float), np.nan)
     keep = [x] + ([y] if y else [])
     settle = np.asarray(ds["t_settle_s"].values, dtype=float) if "t_settle_s" in ds else val

@@ -242,7 +242,8 @@ def write_report(study: Study, ds, out: str, verify: dict | None = None) -> dict
     for i, c in enumerate(study.controllers):
         sub = ds.isel(controller=i)
         st = sub["status"].values
-        data[c] = (np.where(st == 0, sub["t_settle_s"].values, np.inf), np.where(st == 0, sub[region.err_metric].values, np.inf))
+        data[c] = (np.where(st == STATUS_OK, sub["t_settle_s"].values, np.inf),
+                   np.where(st == STATUS_OK, sub[region.err_metric].values, np.inf))
     figs = {"distributions": plots.fig_robustness_distributions(data, region, plots.metric_label(region.err_metric))}
     top = s["controllers"][study.controllers[0]]["sensitivity"]
     figs["sensitivity"] = plots.fig_failure_by_factor(
