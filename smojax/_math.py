@@ -19,15 +19,26 @@ def _safe_abs(x):
     return nz, jnp.where(nz, jnp.abs(x), jnp.ones_like(x))
 
 
-def spow(x, a):
+def _power(x, a):
+    return x**a
+
+
+def pow_explog(x, a):
+    """``x^a`` for ``x > 0`` as ``exp(a log x)``: the same value to a few ulps, and about twice
+    as fast as XLA's CPU ``pow`` (the component-form step's powers, docs/performance.md)."""
+    return jnp.exp(a * jnp.log(x))
+
+
+def spow(x, a, power=_power):
     """Sign-preserving power ``|x|^a sgn(x)``; 0 at 0 with a zero gradient there.
 
     Args:
       x: array, any shape.
       a: exponent (scalar or broadcastable), any real value > 0.
+      power: ``(x > 0, a) -> x^a``; ``x**a`` or :func:`pow_explog`.
     """
     nz, ax = _safe_abs(x)
-    return jnp.where(nz, jnp.sign(x) * ax**a, jnp.zeros_like(x))
+    return jnp.where(nz, jnp.sign(x) * power(ax, a), jnp.zeros_like(x))
 
 
 def apow_gain(x, a, floor):
@@ -59,38 +70,39 @@ def _iotas(sigma, lam):
     return iota1, iota2
 
 
-def spow_and_gain(x, a, floor):
+def spow_and_gain(x, a, floor, power=_power):
     """``(spow(x, a), |x|^(a-1))`` from one power evaluation (``|x|`` floored in the gain)."""
     nz, ax = _safe_abs(x)
-    p = ax**a
+    p = power(ax, a)
     gain = jnp.where(nz, p / jnp.maximum(ax, floor), jnp.asarray(floor, x.dtype) ** (a - 1.0))
     return jnp.where(nz, jnp.sign(x) * p, jnp.zeros_like(x)), gain
 
 
-def phi_and_prime(x, sigma, lam):
+def phi_and_prime(x, sigma, lam, power=_power):
     """``(phi(x), phi'(x))`` sharing one power evaluation."""
     iota1, iota2 = _iotas(sigma, lam)
     ax = jnp.abs(x)
     outer = ax >= lam
     axo = jnp.where(outer, ax, lam * jnp.ones_like(x))
-    p = axo**sigma
+    p = power(axo, sigma)
     val = jnp.where(outer, jnp.sign(x) * p, iota1 * x + iota2 * x * ax)
     der = jnp.where(outer, sigma * p / axo, iota1 + 2.0 * iota2 * ax)
     return val, der
 
 
-def phi(x, sigma, lam):
+def phi(x, sigma, lam, power=_power):
     """Eq. (19): ``[x]^sigma`` for ``|x| >= lam``, a C1 quadratic blend inside.
 
     Args:
       x: array.
       sigma: exponent in (0, 1).
       lam: blend half-width ``lambda > 0`` (same unit as ``x``).
+      power: as in :func:`spow`.
     """
     iota1, iota2 = _iotas(sigma, lam)
     inner = iota1 * x + iota2 * x * jnp.abs(x)
     outer_x = jnp.where(jnp.abs(x) >= lam, x, lam * jnp.ones_like(x))
-    return jnp.where(jnp.abs(x) >= lam, spow(outer_x, sigma), inner)
+    return jnp.where(jnp.abs(x) >= lam, spow(outer_x, sigma, power), inner)
 
 
 def phi_prime(x, sigma, lam):
