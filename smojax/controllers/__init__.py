@@ -8,9 +8,12 @@ package registers itself the same way with :func:`smojax.register_controller`
 
 from smojax.controllers import afc, nac, pd, smobc_joint, smobc_task
 from smojax.controllers.protocol import (
+    ComponentLaw,
     Context,
     Controller,
     Measurements,
+    Side,
+    View,
     controllers,
     get_controller,
     register_controller,
@@ -24,6 +27,9 @@ register_controller(afc.CONTROLLER)
 register_controller(pd.CONTROLLER)
 
 __all__ = [
+    "ComponentLaw",
+    "Side",
+    "View",
     "Context",
     "Controller",
     "Measurements",

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from smojax._math import inv2
+from smojax._algebra import Mat2, Vec2
+from smojax._math import inv2, phi_and_prime, pow_explog, spow
 from smojax._types import Array
 
 
@@ -44,3 +45,29 @@ def dls_inverse(J: Array, damping) -> Array:
 def inv_dot(Jinv: Array, J_dot: Array) -> Array:
     """``d(J^-1)/dt = -J^-1 Jdot J^-1``."""
     return -matmul(matmul(Jinv, J_dot), Jinv)
+
+
+# ----------------------------------------------------------------------------- component form
+
+
+def dls_inverse_c(J: Mat2, damping) -> Mat2:
+    """:func:`dls_inverse` of one robot's Jacobian in component form."""
+    JJt = J @ J.T
+    rho2 = damping**2
+    return J.T @ Mat2(JJt.a + rho2, JJt.b, JJt.c, JJt.d + rho2).inv()
+
+
+def inv_dot_c(Jinv: Mat2, J_dot: Mat2) -> Mat2:
+    """:func:`inv_dot` in component form."""
+    return -((Jinv @ J_dot) @ Jinv)
+
+
+def phi_and_prime_c(x: Vec2, sigma, lam) -> tuple[Vec2, Vec2]:
+    """``(phi(x), phi'(x))`` per component (powers as ``exp(a log x)``)."""
+    (vx, dx), (vy, dy) = (phi_and_prime(c, sigma, lam, pow_explog) for c in x)
+    return Vec2(vx, vy), Vec2(dx, dy)
+
+
+def spow_c(x: Vec2, a) -> Vec2:
+    """``[x]^a`` per component."""
+    return x.map(lambda c: spow(c, a, pow_explog))

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from smojax._algebra import Mat2, Vec2
 from smojax._types import Array
-from smojax.controllers._common import dls_inverse, inv_dot, matvec, other
+from smojax.controllers._common import dls_inverse, dls_inverse_c, inv_dot, inv_dot_c, matvec, other
 
 
 class TaskRef(NamedTuple):
@@ -41,3 +42,22 @@ def task_reference(x: Array, q_dot: Array, jm: Array, jm_dot: Array, lam: Array,
     qd_r = matvec(jinv, xr)
     qdd_r = matvec(inv_dot(jinv, jm_dot), xr) + matvec(jinv, lam[:, None] * (other(vhat) - vhat))
     return TaskRef(eps, qd_r, qdd_r, q_dot - qd_r)
+
+
+def task_reference_c(own_x: Vec2, other_x: Vec2, qd: Vec2, jm: Mat2, jm_dot: Mat2, other_vhat: Vec2, lam,
+                     rho) -> TaskRef:
+    """:func:`task_reference` for one robot in component form (:mod:`smojax._algebra`).
+
+    Args:
+      own_x, other_x: the robot's and the other robot's task positions [m].
+      qd: the robot's joint velocities. jm, jm_dot: its Jacobian model and derivative.
+      other_vhat: the other robot's estimated task velocity ``Jm_j qd_j`` [m/s].
+      lam: the robot's reference gain [1/s]. rho: DLS damping [m].
+    """
+    eps = other_x - own_x
+    jinv = dls_inverse_c(jm, rho)
+    xr = lam * eps
+    vhat = jm @ qd
+    qd_r = jinv @ xr
+    qdd_r = inv_dot_c(jinv, jm_dot) @ xr + jinv @ (lam * (other_vhat - vhat))
+    return TaskRef(eps, qd_r, qdd_r, qd - qd_r)

@@ -22,8 +22,9 @@ import numpy as np
 from smojax._types import Array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, transpose
-from smojax.controllers._taskref import task_reference
-from smojax.controllers.protocol import Context, Controller, Measurements
+from smojax._algebra import Vec2
+from smojax.controllers._taskref import task_reference, task_reference_c
+from smojax.controllers.protocol import ComponentLaw, Context, Controller, Measurements, View
 
 N_MF = 5  # memberships per joint angle: 25 rules per robot
 VARIANTS = ("default",)
@@ -66,9 +67,13 @@ def default_gains() -> AFCGains:
 
 def basis(q: Array, width) -> Array:
     """Normalised Gaussian memberships xi(q), shape (N_MF**2,) for one robot (sum 1)."""
-    c = jnp.asarray(_CENTERS, q.dtype)  # exact: float32 values widened
-    g1 = jnp.exp(-0.5 * ((q[0] - c) / width) ** 2)
-    g2 = jnp.exp(-0.5 * ((q[1] - c) / width) ** 2)
+    return _basis(q[0], q[1], width)
+
+
+def _basis(q1, q2, width) -> Array:
+    c = jnp.asarray(_CENTERS, jnp.result_type(q1))  # exact: float32 values widened
+    g1 = jnp.exp(-0.5 * ((q1 - c) / width) ** 2)
+    g2 = jnp.exp(-0.5 * ((q2 - c) / width) ** 2)
     w = (g1[:, None] * g2[None, :]).reshape(-1)
     return w / jnp.sum(w)
 
@@ -91,6 +96,38 @@ def torque(g: AFCGains, m: Measurements, W: Array, ctx: Context) -> tuple[Array,
     return tau, dW
 
 
+# ----------------------------------------------------------------------------- component form
+# Robot i's weights are a Vec2 of the two joints' (N_MF**2,) weight vectors.
+
+
+def init_c(g: AFCGains, i: int, v: View, ctx: Context) -> Vec2:
+    if ctx.variant not in VARIANTS:
+        raise ValueError(f"afc variant: got {ctx.variant!r}; allowed: {', '.join(VARIANTS)}")
+    z = jnp.zeros(jnp.shape(v.own.q.x) + (N_MF * N_MF,), v.own.q.x.dtype)
+    return Vec2(z, z)
+
+
+def torque_c(g: AFCGains, i: int, v: View, W: Vec2, ctx: Context):
+    """:func:`torque` for robot ``i`` in component form: ``(tau_i, dW_i)``."""
+    own, oth = v.own, v.other
+    ref = task_reference_c(own.x, oth.x, own.qd, own.jbar, own.jbar_dot, oth.jbar @ oth.qd, g.lam[i], g.rho)
+    xi = _basis(own.q.x, own.q.y, g.width)
+    Wi = W[i]
+    sat = ref.s.map(lambda c: jnp.clip(c / g.phi, -1.0, 1.0))
+    wxi = Vec2(jnp.sum(Wi.x * xi, -1), jnp.sum(Wi.y * xi, -1))
+    tau = wxi - g.Kd[i] * ref.s - g.k_r[i] * sat + own.jbar.T @ (g.Kp[i] * ref.eps)
+    dW = -g.gamma[i] * (Vec2(ref.s.x * xi, ref.s.y * xi) + g.sigma[i] * Wi)
+    return tau, dW
+
+
+def _to_array(W: Vec2):
+    return jnp.stack([W.x, W.y], -2)
+
+
+def _from_array(a) -> Vec2:
+    return Vec2(a[..., 0, :], a[..., 1, :])
+
+
 CONTROLLER = Controller(
     name="afc",
     default_gains=default_gains,
@@ -100,4 +137,5 @@ CONTROLLER = Controller(
     space="task",
     label="AFC",
     description="adaptive fuzzy baseline, 25 rules, sigma-modification (a reconstruction, docs/baselines.md)",
+    components=ComponentLaw(torque=torque_c, init=init_c, to_array=_to_array, from_array=_from_array),
 )

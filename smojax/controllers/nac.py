@@ -25,8 +25,10 @@ import jax.numpy as jnp
 from smojax._types import Array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, transpose
-from smojax.controllers._taskref import task_reference
-from smojax.controllers.protocol import Context, Controller, Measurements
+from smojax._algebra import Vec2, vec, zeros_vec
+from smojax.controllers._taskref import task_reference, task_reference_c
+from smojax.controllers.protocol import ComponentLaw, Context, Controller, Measurements, View
+from smojax.physics import components as pc
 from smojax.physics.model import (
     dynamic_parameters_ext,
     dynamic_regressor,
@@ -104,6 +106,56 @@ def torque(g: NACGains, m: Measurements, st: NACState, ctx: Context) -> tuple[Ar
     return tau, NACState(d_theta_d, d_theta_k, d_bias)
 
 
+# ----------------------------------------------------------------------------- component form
+
+
+class NACStateC(NamedTuple):
+    """One robot's estimates in component form: ``theta_d`` (five scalars), ``theta_k`` and ``bias`` (Vec2)."""
+
+    theta_d: tuple
+    theta_k: Vec2
+    bias: Vec2
+
+
+def init_c(g: NACGains, i: int, v: View, ctx: Context) -> NACStateC:
+    """:func:`init` for robot ``i`` in component form."""
+    if ctx.variant not in VARIANTS:
+        raise ValueError(f"nac variant: got {ctx.variant!r}; allowed: {', '.join(VARIANTS)}")
+    r = pc.robot_of(ctx.robot, i)
+    d = pc.dyn(r)
+    theta_d = (d.d1, d.d2, d.d3, d.d4, r.grav * r.eps2)
+    return NACStateC(theta_d, Vec2(ctx.nominal.l1[i], ctx.nominal.l2[i]), zeros_vec(v.own.q.x))
+
+
+def torque_c(g: NACGains, i: int, v: View, z, ctx: Context):
+    """:func:`torque` for robot ``i`` in component form: ``(tau_i, dz_i)``."""
+    own, oth = v.own, v.other
+    st, st_j = z[i], z[1 - i]
+    lk, lk_j = st.theta_k, st_j.theta_k
+    jh = pc.jacobian(lk.x, lk.y, own.trig)
+    jh_dot = pc.jacobian_dot(lk.x, lk.y, own.trig, own.qd)
+    vhat_j = pc.jacobian(lk_j.x, lk_j.y, oth.trig) @ oth.qd
+    ref = task_reference_c(own.x, oth.x, own.qd, jh, jh_dot, vhat_j, g.lam[i], g.rho)
+    row1, row2 = pc.dynamic_regressor(ctx.robot.grav[i], own.trig, own.qd, ref.qd_r, ref.qdd_r)
+    Yk = pc.kinematic_regressor(own.trig, own.qd)
+    spring = g.Kp[i] * ref.eps
+    use_bias = 1.0 if ctx.variant == "bias" else 0.0
+    yth = Vec2(sum(y * t for y, t in zip(row1, st.theta_d)), sum(y * t for y, t in zip(row2, st.theta_d)))
+    tau = yth + use_bias * st.bias - g.Kd[i] * ref.s + jh.T @ spring
+    d_theta_d = tuple(-g.gamma_d[i] * (a * ref.s.x + b * ref.s.y) for a, b in zip(row1, row2))
+    d_theta_k = g.gamma_k[i] * (Yk.T @ spring)
+    d_bias = (-use_bias * g.gamma_b[i]) * ref.s
+    return tau, NACStateC(d_theta_d, d_theta_k, d_bias)
+
+
+def _to_array(z: NACStateC) -> NACState:
+    return NACState(jnp.stack(z.theta_d, -1), z.theta_k.array(), z.bias.array())
+
+
+def _from_array(a: NACState) -> NACStateC:
+    return NACStateC(tuple(a.theta_d[..., k] for k in range(a.theta_d.shape[-1])), vec(a.theta_k), vec(a.bias))
+
+
 CONTROLLER = Controller(
     name="nac",
     default_gains=default_gains,
@@ -113,6 +165,7 @@ CONTROLLER = Controller(
     space="task",
     label="NAC",
     description="adaptive-Jacobian, passivity-based baseline (a reconstruction, docs/baselines.md)",
+    components=ComponentLaw(torque=torque_c, init=init_c, to_array=_to_array, from_array=_from_array),
 )
 
 

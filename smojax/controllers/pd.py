@@ -18,7 +18,9 @@ import jax.numpy as jnp
 from smojax._types import Array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, other, transpose
-from smojax.controllers.protocol import Context, Controller, Measurements
+from smojax._algebra import zeros_vec
+from smojax.controllers.protocol import ComponentLaw, Context, Controller, Measurements, View
+from smojax.physics import components as pc
 from smojax.physics.model import gravity
 
 VARIANTS = ("task", "joint")
@@ -51,6 +53,24 @@ def torque(g: PDGains, m: Measurements, z: Array, ctx: Context) -> tuple[Array, 
     return spring - g.Kd[:, None] * m.qd + g_nom, jnp.zeros_like(z)
 
 
+def init_c(g: PDGains, i: int, v: View, ctx: Context):
+    return zeros_vec(v.own.q.x)
+
+
+def torque_c(g: PDGains, i: int, v: View, z, ctx: Context):
+    """:func:`torque` for robot ``i`` in component form."""
+    own, oth = v.own, v.other
+    r = pc.robot_of(ctx.robot, i)
+    g_nom = pc.gravity(r, pc.dyn(r), own.trig)
+    if ctx.variant == "task":
+        spring = own.jbar.T @ (g.Kp[i] * (oth.x - own.x))
+    elif ctx.variant == "joint":
+        spring = g.Kp_joint[i] * (oth.q - own.q)
+    else:
+        raise ValueError(f"pd variant: got {ctx.variant!r}; allowed: {', '.join(VARIANTS)}")
+    return spring - g.Kd[i] * own.qd + g_nom, zeros_vec(own.q.x)
+
+
 CONTROLLER = Controller(
     name="pd",
     default_gains=default_gains,
@@ -59,4 +79,5 @@ CONTROLLER = Controller(
     space={"task": "task", "joint": "joint"},
     label="P+d",
     description="passivity-based P+d coordination with gravity compensation, no observers",
+    components=ComponentLaw(torque=torque_c, init=init_c),
 )

@@ -14,6 +14,13 @@ torque, its gains PyTree (a NamedTuple whose every field declares a rule with
 seeing the other robot's received packet. The controller state ``z`` is integrated
 by the step's integrator like the plant's.
 
+A controller may also give its law in **component form** (:class:`ComponentLaw`): the same
+law for one robot ``i``, written on :class:`Side` records of 2-vectors and 2x2 matrices held
+as scalar components (:mod:`smojax._algebra`). The default engine
+(``SimConfig.engine = "components"``) runs that form; a controller without it runs there
+through an adapter around ``torque`` (correct, slower), and ``engine = "reference"`` always
+runs ``torque``.
+
 Registering makes the controller usable by name everywhere (``SimConfig``, sweep,
 tuning and robustness files, the CLI)::
 
@@ -90,6 +97,77 @@ class Context(NamedTuple):
     kobs: Any
 
 
+class Side(NamedTuple):
+    """One robot's signals in component form (what :class:`Measurements` holds for it).
+
+    Vectors are :class:`~smojax._algebra.Vec2`, matrices :class:`~smojax._algebra.Mat2`, with
+    scalar components (``(B,)`` arrays under ``vmap``).
+
+    Attributes:
+      q, qd, x: joint positions [rad], velocities [rad/s], task position [m].
+      trig: :class:`~smojax.physics.components.Trig` of ``q`` (its sines and cosines).
+      H, C, jbar, jbar_dot: nominal inertia, Coriolis, Jacobian and its derivative.
+      xhat_dot, kin_inj, xtilde: kinematic-observer velocity, injection and error.
+      qd_norm: ``|qd|``. f_sensed: sensed external task force [N].
+    """
+
+    q: Any
+    qd: Any
+    x: Any
+    trig: Any
+    H: Any
+    C: Any
+    jbar: Any
+    jbar_dot: Any
+    xhat_dot: Any
+    kin_inj: Any
+    xtilde: Any
+    qd_norm: Any
+    f_sensed: Any
+
+
+class View(NamedTuple):
+    """What robot ``i``'s controller sees: time [s], its own :class:`Side` and the other
+    robot's, whose transmitted entries (``q``, ``qd``, ``x``, ``xhat_dot``, and ``trig``) are
+    the received packet's when the link is delayed."""
+
+    t: Any
+    own: Side
+    other: Side
+
+
+def _vec_to_array(z):
+    return z.array()
+
+
+def _vec_from_array(a):
+    from smojax._algebra import vec
+
+    return vec(a)
+
+
+@dataclasses.dataclass(frozen=True)
+class ComponentLaw:
+    """A controller's law for one robot in component form.
+
+    Attributes:
+      torque: ``(gains, i, view: View, z, ctx) -> (tau_i, dz_i)``: robot ``i``'s torque
+        (a Vec2, without ``Theta_r``) and the derivative of its controller state; ``z`` is
+        the pair ``(z_local, z_remote)`` of per-robot states; gains and ``ctx`` hold both
+        robots (index per-robot leaves with ``i``).
+      init: ``(gains, i, view, ctx) -> z_i``.
+      to_array: ``z_i ->`` robot ``i``'s slice of the reference-form controller state
+        (the arrays :attr:`Controller.init` returns, without the robot axis).
+      from_array: the inverse of ``to_array``. Both default to a Vec2 state (``(2, 2)``
+        arrays in the reference form).
+    """
+
+    torque: Callable[..., Any]
+    init: Callable[..., Any]
+    to_array: Callable[[Any], Any] = _vec_to_array
+    from_array: Callable[[Any], Any] = _vec_from_array
+
+
 def zero_state(gains, m: Measurements, ctx: Context) -> Array:
     """The default ``init``: a (2, 2) zero controller state (a stateless controller)."""
     return jnp.zeros_like(m.q)
@@ -116,6 +194,8 @@ class Controller:
       kinematic_observer: the step runs the kinematic observer (46) (its injection and
         estimate reach the controller through ``m.kin_inj``, ``m.xhat_dot``).
       label: a short display name (plots, tables). description: one line.
+      components: the law in component form (:class:`ComponentLaw`), or ``None``: the
+        component-form engine then runs ``torque`` through an adapter.
     """
 
     name: str
@@ -129,6 +209,7 @@ class Controller:
     kinematic_observer: bool = False
     label: str = ""
     description: str = ""
+    components: ComponentLaw | None = None
 
     def __post_init__(self):
         if not self.key:
@@ -167,6 +248,8 @@ def _check(c: Controller) -> None:
     for f in ("torque", "init", "default_gains"):
         if not callable(getattr(c, f)):
             _fail(f, getattr(c, f), "a function")
+    if c.components is not None and not isinstance(c.components, ComponentLaw):
+        _fail("components", c.components, "a ComponentLaw or None")
     # abstractly: registering (at import, for the built-ins) must run no JAX computation
     gains = jax.eval_shape(c.default_gains)
     fields = getattr(type(gains), "_fields", None)

@@ -33,11 +33,12 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from smojax._math import phi, phi_and_prime, spow
+from smojax._algebra import Vec2, zeros_vec
+from smojax._math import phi, phi_and_prime, pow_explog, spow
 from smojax._types import Array
 from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
-from smojax.controllers._common import matvec, other
-from smojax.controllers.protocol import Context, Controller, Measurements
+from smojax.controllers._common import matvec, other, phi_and_prime_c, spow_c
+from smojax.controllers.protocol import ComponentLaw, Context, Controller, Measurements, View
 
 VARIANTS = ("passive", "feedforward", "printed")
 
@@ -108,6 +109,47 @@ def torque(g: JointGains, m: Measurements, z: Array, ctx: Context) -> tuple[Arra
     return tau, dz
 
 
+# ----------------------------------------------------------------------------- component form
+
+
+def _printed_qhat_c(g: JointGains, i: int, v: View) -> Vec2:
+    e = v.other.q - v.own.q
+    k1, k2 = g.k1[i], g.k2[i]
+    ph = e.map(lambda c: phi(c, g.sigma2, g.lam, pow_explog))
+    return ((k2 + 1.0) * v.own.qd - v.other.qd - k1 * ph) / k2
+
+
+def init_c(g: JointGains, i: int, v: View, ctx: Context) -> Vec2:
+    """:func:`init` for robot ``i`` in component form."""
+    if ctx.variant == "printed":
+        return _printed_qhat_c(g, i, v)
+    return zeros_vec(v.own.q.x)
+
+
+def torque_c(g: JointGains, i: int, v: View, z, ctx: Context):
+    """:func:`torque` for robot ``i`` in component form: ``(tau_i, dz_i)``."""
+    own, oth = v.own, v.other
+    variant = ctx.variant
+    e = oth.q - own.q
+    k1, k2, k3 = g.k1[i], g.k2[i], g.k3[i]
+    dz = zeros_vec(e.x)
+    if variant in ("passive", "feedforward"):
+        ph, php = phi_and_prime_c(e, g.sigma2, g.lam)
+        qhat = k1 * ph + oth.qd if variant == "feedforward" else k1 * ph
+        qhat_dot = (k1 * php) * (oth.qd - own.qd)
+        spring = k2 * e
+    elif variant == "printed":
+        qhat = _printed_qhat_c(g, i, v)
+        qhat_dot = (qhat - z[i]) / g.Tf
+        dz = qhat_dot
+        spring = -k2 * e
+    else:
+        raise ValueError(f"smobc_joint variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
+    s = qhat - own.qd
+    tau = own.H @ qhat_dot + own.C @ qhat + k3 * spow_c(s, g.sigma2) + spring
+    return tau, dz
+
+
 CONTROLLER = Controller(
     name="smobc_joint",
     key="joint",
@@ -119,4 +161,5 @@ CONTROLLER = Controller(
     adds_observer=True,
     label="SMOBC",
     description="joint-space SMOBC, eqs. (19)-(24)",
+    components=ComponentLaw(torque=torque_c, init=init_c),
 )

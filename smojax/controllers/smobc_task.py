@@ -35,12 +35,23 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from smojax._algebra import zeros_vec
 from smojax._math import phi_and_prime, spow, ssign
 from smojax._types import Array
 from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
-from smojax.controllers._common import dls_inverse, inv_dot, matvec, other, transpose
+from smojax.controllers._common import (
+    dls_inverse,
+    dls_inverse_c,
+    inv_dot,
+    inv_dot_c,
+    matvec,
+    other,
+    phi_and_prime_c,
+    spow_c,
+    transpose,
+)
 from smojax.physics.observers import KinObsGains
-from smojax.controllers.protocol import Context, Controller, Measurements
+from smojax.controllers.protocol import ComponentLaw, Context, Controller, Measurements, View
 
 VARIANTS = ("passive", "mutual", "printed")
 
@@ -127,6 +138,57 @@ def torque(g: TaskGains, m: Measurements, z: Array, ctx: Context) -> tuple[Array
     return tau, dz
 
 
+# ----------------------------------------------------------------------------- component form
+
+
+def _reference_c(g: TaskGains, kobs: KinObsGains, i: int, v: View, variant: str, exact_sign: bool):
+    own, oth = v.own, v.other
+    eps = oth.x - own.x
+    jinv = dls_inverse_c(own.jbar, g.rho)
+    ph, php = phi_and_prime_c(eps, g.sigma4, g.lam)
+    if variant == "passive":
+        k = g.k4c[i]
+        w = k * ph - own.kin_inj
+    elif variant == "mutual":
+        k = g.k4c[i]
+        w = oth.xhat_dot + k * ph - own.kin_inj
+    elif variant == "printed":
+        k = kobs.k4[i]
+        c = kobs.c4[i] * own.qd_norm
+        sw = c * own.xtilde.map(lambda x: ssign(x, kobs.mu, exact_sign))
+        w = own.xhat_dot + k * ph - sw
+    else:
+        raise ValueError(f"smobc_task variant: got {variant!r}; allowed: {', '.join(VARIANTS)}")
+    return eps, jinv, w, k, php
+
+
+def init_c(g: TaskGains, i: int, v: View, ctx: Context):
+    """:func:`init` for robot ``i`` in component form."""
+    if ctx.variant in ("passive", "mutual"):
+        return zeros_vec(v.own.q.x)
+    _, jinv, w, _, _ = _reference_c(g, ctx.kobs, i, v, ctx.variant, ctx.exact_sign)
+    return jinv @ w
+
+
+def torque_c(g: TaskGains, i: int, v: View, z, ctx: Context):
+    """:func:`torque` for robot ``i`` in component form: ``(tau_i, dz_i)``."""
+    own, oth = v.own, v.other
+    variant = ctx.variant
+    eps, jinv, w, k, php = _reference_c(g, ctx.kobs, i, v, variant, ctx.exact_sign)
+    qhat = jinv @ w
+    dz = zeros_vec(eps.x)
+    if variant in ("passive", "mutual"):
+        eps_dot = oth.xhat_dot - own.xhat_dot
+        qhat_dot = inv_dot_c(jinv, own.jbar_dot) @ w + jinv @ ((k * php) * eps_dot)
+    else:
+        qhat_dot = (qhat - z[i]) / g.Tf
+        dz = qhat_dot
+    S = own.qd - qhat
+    spring = own.jbar @ eps if variant == "printed" else g.k6[i] * (own.jbar.T @ eps)
+    tau = -g.k5[i] * spow_c(S, g.sigma4) + own.H @ qhat_dot + own.C @ qhat + spring
+    return tau, dz
+
+
 CONTROLLER = Controller(
     name="smobc_task",
     key="task",
@@ -139,4 +201,5 @@ CONTROLLER = Controller(
     kinematic_observer=True,
     label="SMOBC",
     description="task-space SMOBC with the kinematic observer, eqs. (46)-(51)",
+    components=ComponentLaw(torque=torque_c, init=init_c),
 )
