@@ -8,19 +8,24 @@ The public API, in the order of the data flow::
 
 Controllers are plug-ins: :func:`register_controller` with a :class:`Controller`
 record makes a user's law usable by name in ``SimConfig``, sweep, tuning and
-robustness files (docs/extending.md).
+robustness files (docs/extending.md); a :class:`ComponentLaw` adds the law in the
+component form the default engine runs (:class:`Vec2`, :class:`Mat2`, :class:`Side`).
 
 Importing smojax has no side effects beyond registering the built-in controllers; in
 particular it does not enable float64 (the CLI and the tests do, and library calls
 asking for float64 without it fail with a clear message).
 """
 
+from smojax._algebra import Mat2, Vec2
 from smojax._rules import EXPONENT, FREE, NONNEG, POSITIVE, PROBABILITY, RELATIVE, leaf_rules
 from smojax._types import STATUS_DIVERGED, STATUS_NAMES, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers import (
+    ComponentLaw,
     Context,
     Controller,
     Measurements,
+    Side,
+    View,
     controllers,
     get_controller,
     register_controller,
@@ -107,6 +112,11 @@ __all__ = [
     "Controller",
     "Context",
     "Measurements",
+    "ComponentLaw",
+    "Side",
+    "View",
+    "Vec2",
+    "Mat2",
     "register_controller",
     "get_controller",
     "controllers",

@@ -25,6 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from smojax._algebra import Vec2
 from smojax._types import Array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.engine.state import Diagnostics
@@ -193,9 +194,8 @@ def init(dtype) -> Acc:
     return Acc(jnp.zeros((), jnp.int32), _err_init(dtype), _err_init(dtype), z, z, z, z, z, z, z, z, z, jnp.zeros((2, 2), dtype))
 
 
-def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel, temp) -> ErrAcc:
-    err = jnp.sqrt(vec @ vec + jnp.finfo(vec.dtype).tiny)
-    comp = jnp.abs(vec)
+def _err_update(a: ErrAcc, err, comp, n, t, dt, abs_band, rel, temp) -> ErrAcc:
+    """Fold one sample of an error signal (its norm ``err`` and components' magnitudes ``comp``)."""
     e0 = jnp.where(n == 0, err, a.e0)
     band = jnp.maximum(abs_band, rel * e0)
     total = a.total + err
@@ -210,10 +210,14 @@ def _err_update(a: ErrAcc, vec: Array, n, t, dt, abs_band, rel, temp) -> ErrAcc:
         peak=jnp.maximum(a.peak, err),
         last_out=jnp.where(out, n + 1, a.last_out),
         total_at_out=jnp.where(out, total, a.total_at_out),
-        comp_at_out=jnp.where(out, comp_t, a.comp_at_out),
+        comp_at_out=jax.tree_util.tree_map(lambda u, w: jnp.where(out, u, w), comp_t, a.comp_at_out),
         final=err,
         t_out=a.t_out + dt * jax.nn.sigmoid((err - band) / temp),
     )
+
+
+def _norm_and_abs(vec: Array):
+    return jnp.sqrt(vec @ vec + jnp.finfo(vec.dtype).tiny), jnp.abs(vec)
 
 
 def _sum4(x: Array) -> Array:
@@ -225,8 +229,8 @@ def _sum4(x: Array) -> Array:
 def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
     """Fold the diagnostics of one sample (time ``t``) into the accumulator."""
     n = acc.n
-    task = _err_update(acc.task, d.eps[0] * 1e3, n, t, dt, bands.task_abs_mm, bands.rel, bands.smooth_mm)
-    joint = _err_update(acc.joint, d.e[0], n, t, dt, bands.joint_abs_rad, bands.rel, bands.smooth_rad)
+    task = _err_update(acc.task, *_norm_and_abs(d.eps[0] * 1e3), n, t, dt, bands.task_abs_mm, bands.rel, bands.smooth_mm)
+    joint = _err_update(acc.joint, *_norm_and_abs(d.e[0]), n, t, dt, bands.joint_abs_rad, bands.rel, bands.smooth_rad)
     late = t >= bands.t_obs
     obs = jnp.max(jnp.sqrt(jnp.sum(d.theta_err**2, axis=-1)))
     kin = jnp.max(jnp.sqrt(jnp.sum(d.xtilde**2, axis=-1))) * 1e3
@@ -248,6 +252,57 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
         tv_smooth=acc.tv_smooth + dtau_s,
         tau_peak=jnp.maximum(acc.tau_peak, jnp.max(jnp.abs(d.tau))),
         tau_prev=d.tau,
+    )
+
+
+# ----------------------------------------------------------------------------- component form
+
+
+def init_c(dtype) -> Acc:
+    """:func:`init` for the component-form step (per-coordinate sums and the previous torque as Vec2)."""
+    z = jnp.zeros((), dtype)
+    zv = Vec2(z, z)
+    err = ErrAcc(z, z, zv, z, z, z, jnp.zeros((), jnp.int32), z, zv, z, z)
+    return Acc(jnp.zeros((), jnp.int32), err, err, z, z, z, z, z, z, z, z, z, (zv, zv))
+
+
+def _norm_and_abs_c(v: Vec2, dtype):
+    return jnp.sqrt(v.dot(v) + jnp.finfo(dtype).tiny), v.map(jnp.abs)
+
+
+def update_c(acc: Acc, d, t, dt, bands: Bands) -> Acc:
+    """:func:`update` for the component-form diagnostics (:class:`~smojax.engine.components.CDiag`)."""
+    n = acc.n
+    dtype = d.tau[0].x.dtype
+    task = _err_update(acc.task, *_norm_and_abs_c(d.eps[0] * 1e3, dtype), n, t, dt, bands.task_abs_mm, bands.rel,
+                       bands.smooth_mm)
+    joint = _err_update(acc.joint, *_norm_and_abs_c(d.e[0], dtype), n, t, dt, bands.joint_abs_rad, bands.rel,
+                        bands.smooth_rad)
+    late = t >= bands.t_obs
+    obs = jnp.maximum(*(jnp.sqrt(v.dot(v)) for v in d.theta_err))
+    kin = jnp.maximum(*(jnp.sqrt(v.dot(v)) for v in d.xtilde)) * 1e3
+    zero = jnp.zeros_like(obs)
+    diff = [d.tau[i] - acc.tau_prev[i] for i in (0, 1)]
+    s4 = lambda f: (f(diff[0].x) + f(diff[0].y)) + (f(diff[1].x) + f(diff[1].y))  # noqa: E731  (_sum4's order)
+    dtau = jnp.where(n > 0, s4(jnp.abs), zero)
+    dtau_s = jnp.where(n > 0, s4(lambda v: jnp.sqrt(v**2 + bands.tv_eps**2) - bands.tv_eps), zero)
+    tau = d.tau
+    sq = (tau[0].x ** 2 + tau[0].y ** 2) + (tau[1].x ** 2 + tau[1].y ** 2)
+    peak = jnp.maximum(jnp.maximum(jnp.abs(tau[0].x), jnp.abs(tau[0].y)), jnp.maximum(jnp.abs(tau[1].x), jnp.abs(tau[1].y)))
+    return Acc(
+        n=n + 1,
+        task=task,
+        joint=joint,
+        obs_sum=acc.obs_sum + jnp.where(late, obs, zero),
+        obs_n=acc.obs_n + jnp.where(late, 1.0, 0.0).astype(obs.dtype),
+        obs_max=jnp.maximum(acc.obs_max, jnp.where(late, obs, zero)),
+        kin_sum=acc.kin_sum + jnp.where(late, kin, zero),
+        kin_max=jnp.maximum(acc.kin_max, jnp.where(late, kin, zero)),
+        effort=acc.effort + sq * dt,
+        tv=acc.tv + dtau,
+        tv_smooth=acc.tv_smooth + dtau_s,
+        tau_peak=jnp.maximum(acc.tau_peak, peak),
+        tau_prev=tau,
     )
 
 

@@ -35,6 +35,7 @@ from smojax.physics.uncertainty import (
 )
 
 INTEGRATORS = ("euler", "rk4", "semi_implicit")
+ENGINES = ("components", "reference")
 SIGNS = ("smooth", "exact")
 
 
@@ -160,6 +161,13 @@ class SimConfig:
         (the sweep loader switches it off for files that never set them).
       saturation: clip the applied torque at ``imp.tau_max``; ``False`` is exact only
         when ``tau_max`` is infinite (switched off the same way).
+      engine: ``"reference"`` (default): the step in pair arrays as the equations are
+        written (:mod:`smojax.engine.step`); its results do not depend on the batch size, the
+        chunking or the device count, bit for bit. ``"components"``: the step in component
+        form (:mod:`smojax.engine.components`; 2-vectors and 2x2 matrices as scalar
+        components), 1.3-2x faster on a CPU; it agrees with the reference to 1e-12 per step,
+        but its last bits depend on the batch size (XLA's code generation), which the
+        sliding modes amplify (docs/performance.md).
     """
 
     controller: str = "smobc_task"
@@ -178,6 +186,7 @@ class SimConfig:
     sensors: bool = False
     plant_errors: bool = True
     saturation: bool = True
+    engine: str = "reference"
 
     def __post_init__(self):
         def bad(field, value, allowed):
@@ -191,6 +200,8 @@ class SimConfig:
             object.__setattr__(self, "variant", ctrl.variants[0])
         if self.variant not in ctrl.variants:
             bad("variant", self.variant, f"for {self.controller}: " + ", ".join(ctrl.variants))
+        if self.engine not in ENGINES:
+            bad("engine", self.engine, ", ".join(ENGINES))
         if self.integrator not in INTEGRATORS:
             bad("integrator", self.integrator, ", ".join(INTEGRATORS))
         if not (isinstance(self.dt, (int, float)) and self.dt > 0 and math.isfinite(self.dt)):

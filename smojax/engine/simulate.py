@@ -16,11 +16,34 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array, cast_tree, resolve_dtype
+from smojax.engine import components, step as reference
 from smojax.engine.metrics import Metrics, finalize
 from smojax.engine.metrics import init as metrics_init
+from smojax.engine.metrics import init_c as metrics_init_c
 from smojax.engine.params import Params, SimConfig
 from smojax.engine.state import Diagnostics, State
-from smojax.engine.step import initial_carry, make_step
+
+
+class _Engine(NamedTuple):
+    make_step: Callable
+    initial_carry: Callable
+    unpack: Callable  # final carry -> (reference state, acc, status, t_fail)
+    record: Callable  # one recorded (state, diag) -> reference (State, Diagnostics)
+
+
+def _reference_unpack(carry, cfg):
+    n, x, acc, status, t_fail, _ = carry
+    return x, acc, status, t_fail
+
+
+_ENGINES = {
+    "reference": _Engine(reference.make_step, lambda p, cfg, dtype: reference.initial_carry(p, cfg, metrics_init(dtype)),
+                         _reference_unpack, lambda rec, cfg: rec),
+    "components": _Engine(components.make_step,
+                          lambda p, cfg, dtype: components.initial_carry(p, cfg, metrics_init_c(dtype)),
+                          components.unpack,
+                          lambda rec, cfg: (components.to_reference(rec[0], cfg), components.diag_to_reference(rec[1]))),
+}
 
 
 class Trajectory(NamedTuple):
@@ -53,8 +76,13 @@ def _segment(n: int) -> int:
     return max(1, int(round(math.sqrt(n))))
 
 
+def _steps(n: int):
+    """The scan's ``xs``: the step indices ``0 .. n-1`` (int32, unbatched under ``vmap``)."""
+    return jnp.arange(n, dtype=jnp.int32)
+
+
 def scan_checkpointed(body, carry, n: int):
-    """``lax.scan(body, carry, None, n)[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
+    """``lax.scan(body, carry, arange(n))[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
 
     An outer scan over rematerialised (``jax.checkpoint``) inner scans of about ``sqrt(n)`` steps.
     """
@@ -63,11 +91,11 @@ def scan_checkpointed(body, carry, n: int):
 
     @jax.checkpoint
     def block(c, _):
-        return jax.lax.scan(body, c, None, length=seg)[0], None
+        return jax.lax.scan(body, c, _steps(seg))[0], None
 
     carry, _ = jax.lax.scan(block, carry, None, length=outer)
     if rest:
-        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, None, length=rest)[0])(carry)
+        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, _steps(rest))[0])(carry)
     return carry
 
 
@@ -85,15 +113,16 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
     """
     dtype = jnp.dtype(cfg.dtype)
     p = cast_tree(p, dtype)
-    step = make_step(p, cfg)
-    carry = initial_carry(p, cfg, metrics_init(dtype))
+    eng = _ENGINES[cfg.engine]
+    step = eng.make_step(p, cfg)
+    carry = eng.initial_carry(p, cfg, dtype)
     k = cfg.save_every
     if k is None:
-        body = lambda c, _: (step(c, None)[0], None)  # noqa: E731
+        body = lambda c, i: (step(c, i)[0], None)  # noqa: E731
         if remat:
             carry = scan_checkpointed(body, carry, cfg.n_steps)
         else:
-            carry, _ = jax.lax.scan(body, carry, None, length=cfg.n_steps)
+            carry, _ = jax.lax.scan(body, carry, _steps(cfg.n_steps))
         traj = None
     else:
         if remat:
@@ -102,18 +131,23 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
         def block(c, _):
             def inner(ci, i):
                 c2, rec = ci
-                c3, out = step(c2, None)
+                c3, out = step(c2, i)
                 rec = jax.tree_util.tree_map(lambda r, o: jnp.where(i == 0, o, r), rec, out)
                 return (c3, rec), None
 
-            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda: step(c, None)[1]))
+            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                          jax.eval_shape(lambda: step(c, jnp.zeros((), jnp.int32))[1]))
             (c, rec), _ = jax.lax.scan(inner, (c, rec0), jnp.arange(k))
             return c, rec
 
-        carry, (xs, ds) = jax.lax.scan(block, carry, None, length=cfg.n_steps // k)
+        if k == 1:  # every step: the body itself (a one-step inner loop would be inlined and fused differently)
+            carry, rec = jax.lax.scan(step, carry, _steps(cfg.n_steps))
+        else:
+            carry, rec = jax.lax.scan(block, carry, None, length=cfg.n_steps // k)
+        xs, ds = jax.vmap(lambda r: eng.record(r, cfg))(rec)
         t = jnp.arange(cfg.n_steps // k, dtype=dtype) * (k * cfg.dt)
         traj = Trajectory(t, xs, ds)
-    n, x, acc, status, t_fail, _ = carry
+    x, acc, status, t_fail = eng.unpack(carry, cfg)
     return SimResult(finalize(acc, cfg.dt, cfg.space), status, t_fail, x, traj)
 
 
@@ -176,17 +210,19 @@ def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20)
     seg = segment_steps(config.n_steps, target)
     dtype = jnp.dtype(config.dtype)
 
+    eng = _ENGINES[config.engine]
+
     def start(p):
         p = cast_tree(p, dtype)
-        return initial_carry(p, config, metrics_init(dtype))
+        return eng.initial_carry(p, config, dtype)
 
     def advance(p, carry):
         p = cast_tree(p, dtype)
-        step = make_step(p, config)
-        return jax.lax.scan(lambda c, _: (step(c, None)[0], None), carry, None, length=seg)[0]
+        step = eng.make_step(p, config)
+        return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, _steps(seg))[0]
 
     def finish(carry):
-        n, x, acc, status, t_fail, _ = carry
+        x, acc, status, t_fail = eng.unpack(carry, config)
         return SimResult(finalize(acc, config.dt, config.space), status, t_fail, x, None)
 
     fns = (start, advance, finish)

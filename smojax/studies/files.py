@@ -44,6 +44,7 @@ CONFIG_KEYS = (
     "sensors",
     "plant_errors",
     "saturation",
+    "engine",
 )
 AXIS_KEYS = ("path", "name", "group", "values", "linspace", "logspace", "random")
 AXIS_KINDS = ("values", "linspace", "logspace", "random")

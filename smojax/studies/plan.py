@@ -23,7 +23,7 @@ from smojax._types import DTYPES
 from smojax.controllers import controllers, registered
 from smojax.engine import paths
 from smojax.engine.metrics import METRICS
-from smojax.engine.params import INTEGRATORS, SIGNS, Params, SimConfig
+from smojax.engine.params import ENGINES, INTEGRATORS, SIGNS, Params, SimConfig
 from smojax.engine.paths import LeafInfo, get_leaf, set_leaf
 from smojax.engine.scenarios import SCENARIOS, scenario
 from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
@@ -55,6 +55,7 @@ def allowed_config() -> dict:
         "gravity": GRAVITY_FORMS,
         "sign": SIGNS,
         "dtype": DTYPES,
+        "engine": ENGINES,
     }
 
 

@@ -1,0 +1,154 @@
+"""The component-form engine (the default) against the reference step in pair arrays.
+
+One step from random states (every controller and variant, the three integrators, the model
+forms, the impaired link, a plug-in without a component form) agrees to 1e-12; the paper's
+scenarios agree in settling time to the step and in steady-state error to 1e-6 or to within
+the spread that one ulp of the initial state causes in the reference itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import smojax
+from smojax._algebra import Mat2, Vec2, mat, vec
+from smojax._types import cast_tree
+from smojax.controllers import get_controller, pd
+from smojax.physics.model import end_effector
+from smojax.engine import components as comp
+from smojax.engine import step as ref
+from smojax.engine.metrics import init as acc_init
+from smojax.engine.params import SimConfig
+
+TOL = 1e-12
+
+
+def test_algebra_matches_numpy():
+    rng = np.random.default_rng(0)
+    A, Bm = rng.normal(size=(2, 2)), rng.normal(size=(2, 2))
+    v = rng.normal(size=2)
+    MA, MB, V = mat(jnp.asarray(A)), mat(jnp.asarray(Bm)), vec(jnp.asarray(v))
+    np.testing.assert_allclose((MA @ V).array(), A @ v, rtol=1e-14)
+    np.testing.assert_allclose((MA @ MB).array(), A @ Bm, rtol=1e-14)
+    np.testing.assert_allclose(MA.T.array(), A.T)
+    np.testing.assert_allclose(MA.inv().array(), np.linalg.inv(A), rtol=1e-13)
+    np.testing.assert_allclose(MA.solve(V).array(), np.linalg.solve(A, v), rtol=1e-13)
+    np.testing.assert_allclose((2.0 * V - V / 4.0 + V * V).array(), 2 * v - v / 4 + v * v, rtol=1e-15)
+    np.testing.assert_allclose((-(MA - MB) * 3.0).array(), -(A - Bm) * 3, rtol=1e-15)
+    assert isinstance(jnp.asarray(2.0) * V, Vec2) and isinstance(jnp.asarray(2.0) * MA, Mat2)
+
+
+def _params(cfg: SimConfig):
+    """Task-scenario parameters with every term switched on (plant errors, wall contact, noise)."""
+    p, _ = smojax.scenario("task")
+    if cfg.space == "joint":
+        p = p._replace(init=smojax.scenario("joint")[0].init)
+    unc = p.unc._replace(rel_m=jnp.full((2, 2), 0.1), rel_I=jnp.full((2, 2), -0.05), rel_lc2=jnp.full(2, 0.03))
+    x_remote = end_effector(jax.tree_util.tree_map(lambda a: a[1], p.robot), p.init.q0[1])
+    wall = p.wall._replace(enabled=jnp.asarray(1.0), offset=x_remote[0] - 0.02)
+    imp = p.imp._replace(delay=jnp.array([0.004, 0.002]), loss=jnp.array([0.3, 0.5]), noise_q=jnp.asarray(1e-4),
+                         noise_qd=jnp.asarray(1e-3), quant_q=jnp.asarray(1e-5), tau_max=jnp.asarray(30.0),
+                         seed=jnp.asarray(3.0))
+    return cast_tree(p._replace(unc=unc, wall=wall, imp=imp), jnp.float64)
+
+
+def _perturbed(tree, key, scale):
+    leaves, tdef = jax.tree_util.tree_flatten(tree)
+    keys = jax.random.split(key, len(leaves))
+    return tdef.unflatten([a + scale * (jnp.abs(a) + 0.1) * jax.random.normal(k, a.shape, a.dtype)
+                           for a, k in zip(leaves, keys)])
+
+
+def _reference_carry(p, cfg, key):
+    """A reference carry at step n = 6000 (inside a human-force window) from a random state."""
+    n, x, acc, status, t_fail, ch = ref.initial_carry(p, cfg, acc_init(jnp.float64))
+    k = jax.random.split(key, 6)
+    x = x._replace(q=x.q + 0.3 * jax.random.normal(k[0], (2, 2)), qd=0.5 * jax.random.normal(k[1], (2, 2)),
+                   xhat=x.xhat + 1e-3 * jax.random.normal(k[3], (2, 2)), ctrl=_perturbed(x.ctrl, k[4], 0.2))
+    x = x._replace(delta=x.qd + 0.05 * jax.random.normal(k[2], (2, 2)))
+    acc = acc._replace(n=jnp.asarray(7, jnp.int32), tau_prev=jax.random.normal(k[5], (2, 2)))
+    if ch is not None:
+        ch = _perturbed(ch, k[5], 0.1)
+    return (jnp.asarray(6000, jnp.int32), x, acc, status, t_fail, ch)
+
+
+def _component_carry(p, cfg, rc):
+    n, x, acc, status, t_fail, ch = rc
+    xc = comp.from_reference(x, cfg)
+    t = n.astype(jnp.float64) * cfg.dt
+    return (n, xc, comp.known(p, t, xc), comp._acc_from_reference(acc), status, t_fail, ch)
+
+
+def _close(a, b, what):
+    for (path, u), v in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves(b)):
+        u, v = np.asarray(u), np.asarray(v)
+        assert u.shape == v.shape, (what, path)
+        if u.dtype.kind in "biu":
+            np.testing.assert_array_equal(u, v, err_msg=f"{what}{jax.tree_util.keystr(path)}")
+            continue
+        scale = max(float(np.max(np.abs(u[np.isfinite(u)]), initial=0.0)), 1e-300)
+        err = float(np.max(np.where(np.isfinite(u), np.abs(u - v), 0.0), initial=0.0)) / scale
+        assert err <= TOL, f"{what}{jax.tree_util.keystr(path)}: relative difference {err:.3g}"
+        np.testing.assert_array_equal(np.isfinite(u), np.isfinite(v))
+
+
+def _compare_one_step(cfg: SimConfig, seed: int = 0):
+    p = _params(cfg)
+    rc = _reference_carry(p, cfg, jax.random.PRNGKey(seed))
+    cc = _component_carry(p, cfg, rc)
+    (_, x_r, acc_r, st_r, tf_r, ch_r), (_, d_r) = ref.make_step(p, cfg)(rc, None)
+    (_, x_c, _, acc_c, st_c, tf_c, ch_c), (_, d_c) = comp.make_step(p, cfg)(cc, jnp.asarray(0, jnp.int32))
+    assert int(st_r) == 0 and int(st_c) == 0
+    _close(x_r, comp.to_reference(x_c, cfg), "state")
+    _close(d_r, comp.diag_to_reference(d_c), "diag")
+    _close(acc_r, comp._acc_to_reference(acc_c), "acc")
+    _close(ch_r, ch_c, "channel")
+
+
+BUILTIN = ("smobc_joint", "smobc_task", "nac", "afc", "pd")
+CASES = [(name, v) for name in BUILTIN for v in get_controller(name).variants]
+
+
+@pytest.mark.parametrize("controller,variant", CASES, ids=[f"{c}-{v}" for c, v in CASES])
+def test_step_equals_reference(controller, variant):
+    _compare_one_step(SimConfig(controller=controller, variant=variant, horizon=10.0))
+
+
+@pytest.mark.parametrize("overrides", [
+    dict(controller="smobc_task", integrator="rk4"),
+    dict(controller="nac", variant="bias", integrator="euler"),
+    dict(controller="smobc_joint", coriolis="printed", gravity="physical", sign="exact"),
+    dict(controller="smobc_task", variant="mutual", channel=True, max_delay=0.01, sensors=True),
+    dict(controller="afc", channel=True, max_delay=0.005, force_feedback=False),
+    dict(controller="pd", plant_errors=False, saturation=False, sensors=True),
+], ids=["rk4", "euler", "forms", "link-sensors", "afc-link", "pd-plain"])
+def test_step_equals_reference_options(overrides):
+    _compare_one_step(SimConfig(horizon=10.0, **overrides), seed=1)
+
+
+def test_plugin_without_component_form_runs_through_the_adapter():
+    c = dataclasses.replace(pd.CONTROLLER, name="pd_reference_only", key="pd_reference_only", components=None)
+    smojax.register_controller(c, replace=True)
+    _compare_one_step(SimConfig(controller="pd_reference_only", variant="joint", horizon=10.0, channel=True,
+                                max_delay=0.004), seed=2)
+
+
+def test_paper_scenarios_match_reference():
+    """Settling times to the step; steady-state errors to 1e-6, or within twice what one ulp of
+    the initial joint angles changes in the reference (the discrete sliding mode amplifies
+    rounding: docs/performance.md)."""
+    for name, err in (("joint", "e_ss_rad"), ("task", "eps_ss_mm"), ("s1", "eps_ss_mm"), ("s2", "eps_ss_mm")):
+        p, cfg = smojax.scenario(name)
+        pu = p._replace(init=p.init._replace(q0=jnp.nextafter(p.init.q0, jnp.inf)))
+        r = smojax.simulate_batch(jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), p, pu),
+                                  dataclasses.replace(cfg, engine="reference")).metrics
+        c = smojax.simulate(p, dataclasses.replace(cfg, engine="components")).metrics
+        assert float(c.t_settle_s) == float(r.t_settle_s[0]), name
+        a = float(getattr(r, err)[0])
+        spread = abs(float(getattr(r, err)[1]) - a)
+        assert abs(float(getattr(c, err)) - a) <= max(1e-6 * abs(a), 2.0 * spread), (name, err)
