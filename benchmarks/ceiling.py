@@ -9,8 +9,9 @@ Same workload as ``benchmarks/throughput.py`` (Section 4.1's closed loop, joint-
 passive SMOBC, semi-implicit scheme at dt = 1 ms), at B = 64 and 8192, float64 and float32.
 Compared in one process:
 
-* ``engine``: ``simulate_batch`` (pair arrays ``(robot, joint)`` per setting, one outer
-  ``vmap``; metrics and status included);
+* ``engine``: ``simulate_batch`` with the default engine (pair arrays ``(robot, joint)`` per
+  setting, one outer ``vmap``; metrics and status included), and ``engine_components``: the
+  step in component form (``SimConfig(engine="components")``);
 * ``xla_scalar``: the hand-written step of ``benchmarks/_reference.py`` (scalar components,
   no metrics) traced with ``jax.numpy`` instead of NumPy and run in one ``jit(scan)``, in
   three layouts of each component: ``(B,)`` per robot (struct of arrays), ``(B, 2)`` (the
@@ -21,6 +22,7 @@ Compared in one process:
   once instead of once per consuming fusion);
 * ``numpy``: the same hand-written step on NumPy arrays (single-threaded).
 
+Each row also reports its fraction of the ceiling, the last (fastest) formulation.
 Also printed: XLA's op statistics of the optimised step (fusions, batched dots,
 reductions, and the number of sine/cosine/power ops after fusion, i.e. with XLA's
 duplication into consumer fusions).
@@ -83,9 +85,9 @@ def _best(f, args, reps=3) -> float:
     return best
 
 
-def bench_engine(B, dtype, n):
+def bench_engine(B, dtype, n, engine="reference"):
     p, cfg = scenario("joint", horizon=n * DT, dt=DT, integrator="semi_implicit", dtype=dtype,
-                      plant_errors=False, saturation=False)
+                      plant_errors=False, saturation=False, engine=engine)
     bp = broadcast_params(p, B)
     w = _best(lambda q: simulate_batch(q, cfg), (bp,))
     return B * n / w, _hlo_stats(compile_run(cfg, batched=True).lower(bp).compile())
@@ -152,15 +154,18 @@ def main():
             base = bench_numpy(B, dtype, args.steps)
             rows = [("numpy", base, {})]
             rows.append(("engine",) + bench_engine(B, dtype_name, args.steps))
+            rows.append(("engine_components",) + bench_engine(B, dtype_name, args.steps, "components"))
             for layout in ("B", "B2", "2B"):
                 rows.append((f"xla_scalar[{layout}]",) + bench_xla_scalar(B, dtype, args.steps, layout))
             rows.append(("xla_scalar_tuned[B]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True))
+            ceiling = rows[-1][1]
             for impl, rate, stats in rows:
                 records.append({"impl": impl, "dtype": dtype_name, "batch": B, "integrator": "semi_implicit",
-                                "setting_steps_per_s": rate, "ratio_to_numpy": rate / base, **stats})
+                                "setting_steps_per_s": rate, "ratio_to_numpy": rate / base,
+                                "fraction_of_ceiling": rate / ceiling, **stats})
                 st = ", ".join(f"{k} {v}" for k, v in stats.items())
-                print(f"{dtype_name} B={B:5d} {impl:20s} {rate:9.3g} setting-steps/s  {rate / base:5.2f}x numpy  {st}",
-                      flush=True)
+                print(f"{dtype_name} B={B:5d} {impl:20s} {rate:9.3g} setting-steps/s  {rate / base:5.2f}x numpy  "
+                      f"{rate / ceiling:4.2f} of the ceiling  {st}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(records, f, indent=2)

@@ -10,10 +10,13 @@ semi-implicit scheme, ``0.1 ms`` for Euler and RK4 (their measured stability lim
 0.2 ms, docs/integrators.md). Compared, in one process:
 
 * ``smojax``: ``simulate_batch`` (one ``jit(vmap(scan))``, metrics and status included),
-  at B = 1, 64, 1024, 8192, float32 and float64, each integrator;
+  at B = 1, 64, 1024, 8192, float32 and float64, each integrator, with the default engine
+  (the step in pair arrays) and with ``engine="components"`` (the step in component form),
+  each on one host device and, the batch cut over them as the sweep executor does it, on all;
 * ``numpy``: the same step written out by hand and vectorised over the batch
   (``benchmarks/_reference.py``; no metrics);
-* ``numba``: that code compiled with ``numba.njit(parallel=True)``, when numba is installed;
+* ``numba``: that code compiled with ``numba.njit(parallel=True)``, when numba is installed
+  (``pip install -e ".[bench]"`` installs it, with SciPy);
 * ``scipy``: ``solve_ivp`` (LSODA, rtol 1e-6, atol 1e-9) on one setting of the same
   continuous vector field, reported as equivalent 1 ms steps per second.
 
@@ -46,8 +49,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
 from smojax import broadcast_params, scenario, simulate, simulate_batch  # noqa: E402
-from smojax.engine.metrics import init as metrics_init  # noqa: E402
-from smojax.engine.step import initial_carry, make_step  # noqa: E402
+from smojax.engine.simulate import _ENGINES  # noqa: E402
 
 
 def _peak_mb() -> float:
@@ -85,11 +87,11 @@ def _sharded(tree):
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("batch")))
 
 
-def bench_smojax(batch, dtype, integrator, quick, all_devices=False):
+def bench_smojax(batch, dtype, integrator, quick, all_devices=False, engine="reference"):
     n = _steps_for(batch, quick)
     # as a sweep compiles it when the file never sets the plant-error or saturation leaves
     p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype,
-                      plant_errors=False, saturation=False)
+                      plant_errors=False, saturation=False, engine=engine)
     bp = broadcast_params(p, batch)
     bp = _sharded(bp) if all_devices else jax.device_put(bp, jax.devices()[0])
     t0 = time.perf_counter()
@@ -107,11 +109,13 @@ def bench_smojax(batch, dtype, integrator, quick, all_devices=False):
 def step_cost(p, cfg, batch):
     """XLA cost analysis of one vmapped step (per setting-step)."""
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, cfg.dtype), p)
-    step = make_step(p, cfg)
-    carry = initial_carry(p, cfg, metrics_init(jnp.dtype(cfg.dtype)))
+    eng = _ENGINES[cfg.engine]
+    step = eng.make_step(p, cfg)
+    carry = eng.initial_carry(p, cfg, jnp.dtype(cfg.dtype))
     cb = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), carry)
-    f = jax.jit(jax.vmap(lambda c: step(c, None)[0]))
-    ca = f.lower(cb).compile().cost_analysis()
+    # the step index as an argument, as in the scan (a constant would fold the materialisation points away)
+    f = jax.jit(lambda c, i: jax.vmap(lambda cc: step(cc, i)[0])(c))
+    ca = f.lower(cb, jnp.zeros((), jnp.int32)).compile().cost_analysis()
     ca = ca[0] if isinstance(ca, list) else ca
     return {"flops_per_step": ca.get("flops", float("nan")) / batch,
             "transcendentals_per_step": ca.get("transcendentals", float("nan")) / batch}
@@ -202,11 +206,16 @@ def main():
                 row = {"dtype": dtype_name, "batch": B, "integrator": integ}
                 s = bench_smojax(B, dtype_name, integ, args.quick)
                 records.append({"impl": "smojax", "devices": 1, **row, **s, "peak_rss_mb": _peak_mb()})
+                sc = bench_smojax(B, dtype_name, integ, args.quick, engine="components")
+                records.append({"impl": "smojax_components", "devices": 1, **row, **sc, "peak_rss_mb": _peak_mb()})
                 alls = ""
                 if n_dev > 1 and B % n_dev == 0:
                     sa = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True)
                     records.append({"impl": "smojax", "devices": n_dev, **row, **sa, "peak_rss_mb": _peak_mb()})
-                    alls = f", on {n_dev} devices {sa['setting_steps_per_s']:.3g}"
+                    sca = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True, engine="components")
+                    records.append({"impl": "smojax_components", "devices": n_dev, **row, **sca,
+                                    "peak_rss_mb": _peak_mb()})
+                    alls = f", on {n_dev} devices {sa['setting_steps_per_s']:.3g} / {sca['setting_steps_per_s']:.3g}"
                 if args.no_reference:
                     base, nb = float("nan"), None
                 else:
@@ -218,8 +227,10 @@ def main():
                         records.append({"impl": "numba", **row, **nb})
                 ratio = f"{s['setting_steps_per_s'] / base:6.2f}x numpy"
                 nbs = f", numba {nb['setting_steps_per_s']:.3g}" if nb else ""
+                cratio = f"{sc['setting_steps_per_s'] / base:.2f}x"
                 print(f"{dtype_name} {integ:13s} B={B:5d}: smojax {s['setting_steps_per_s']:.3g} setting-steps/s "
-                      f"({ratio}{nbs}{alls}), compile {s['compile_s']:.1f} s, "
+                      f"({ratio}{nbs}; components {sc['setting_steps_per_s']:.3g}, {cratio}{alls}), "
+                      f"compile {s['compile_s']:.1f} / {sc['compile_s']:.1f} s, "
                       f"{s['flops_per_step']:.0f} flops and {s['transcendentals_per_step']:.0f} transcendentals per setting-step",
                       flush=True)
     if not args.no_reference:
