@@ -26,9 +26,10 @@ def _fd(loss, u, h=1e-5):
         Trainable("task.k4c"),  # a gain (log)
         Trainable("task.k5", transform="softplus"),
         Trainable("smo.mu"),  # the smooth-sign width
-        Trainable("task.lam"),  # lambda of Phi
+        # the same log transform on two more leaves: slow (the suite's time budget)
+        pytest.param(Trainable("task.lam"), marks=pytest.mark.slow),  # lambda of Phi
         Trainable("task.sigma4", transform="sigmoid", lo=0.0, hi=1.0),  # an exponent
-        Trainable("kobs.k4", index=(1,)),  # one robot's entry
+        pytest.param(Trainable("kobs.k4", index=(1,)), marks=pytest.mark.slow),  # one robot's entry
     ],
     ids=lambda t: f"{t.leaf}{list(t.index) or ''}:{t.transform}",
 )
