@@ -238,8 +238,14 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
     diff = d.tau - acc.tau_prev
     dtau = jnp.where(n > 0, _sum4(jnp.abs(diff)), zero)
     dtau_s = jnp.where(n > 0, _sum4(jnp.sqrt(diff**2 + bands.tv_eps**2) - bands.tv_eps), zero)
+    return _fold(acc, task, joint, late, obs, kin, _sum4(d.tau**2) * dt, dtau, dtau_s, jnp.max(jnp.abs(d.tau)), d.tau)
+
+
+def _fold(acc: Acc, task, joint, late, obs, kin, effort, dtau, dtau_s, peak, tau) -> Acc:
+    """The accumulator after one sample, from its per-sample quantities (both step forms)."""
+    zero = jnp.zeros_like(obs)
     return Acc(
-        n=n + 1,
+        n=acc.n + 1,
         task=task,
         joint=joint,
         obs_sum=acc.obs_sum + jnp.where(late, obs, zero),
@@ -247,11 +253,11 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
         obs_max=jnp.maximum(acc.obs_max, jnp.where(late, obs, zero)),
         kin_sum=acc.kin_sum + jnp.where(late, kin, zero),
         kin_max=jnp.maximum(acc.kin_max, jnp.where(late, kin, zero)),
-        effort=acc.effort + _sum4(d.tau**2) * dt,
+        effort=acc.effort + effort,
         tv=acc.tv + dtau,
         tv_smooth=acc.tv_smooth + dtau_s,
-        tau_peak=jnp.maximum(acc.tau_peak, jnp.max(jnp.abs(d.tau))),
-        tau_prev=d.tau,
+        tau_peak=jnp.maximum(acc.tau_peak, peak),
+        tau_prev=tau,
     )
 
 
@@ -289,21 +295,7 @@ def update_c(acc: Acc, d, t, dt, bands: Bands) -> Acc:
     tau = d.tau
     sq = (tau[0].x ** 2 + tau[0].y ** 2) + (tau[1].x ** 2 + tau[1].y ** 2)
     peak = jnp.maximum(jnp.maximum(jnp.abs(tau[0].x), jnp.abs(tau[0].y)), jnp.maximum(jnp.abs(tau[1].x), jnp.abs(tau[1].y)))
-    return Acc(
-        n=n + 1,
-        task=task,
-        joint=joint,
-        obs_sum=acc.obs_sum + jnp.where(late, obs, zero),
-        obs_n=acc.obs_n + jnp.where(late, 1.0, 0.0).astype(obs.dtype),
-        obs_max=jnp.maximum(acc.obs_max, jnp.where(late, obs, zero)),
-        kin_sum=acc.kin_sum + jnp.where(late, kin, zero),
-        kin_max=jnp.maximum(acc.kin_max, jnp.where(late, kin, zero)),
-        effort=acc.effort + sq * dt,
-        tv=acc.tv + dtau,
-        tv_smooth=acc.tv_smooth + dtau_s,
-        tau_peak=jnp.maximum(acc.tau_peak, peak),
-        tau_prev=tau,
-    )
+    return _fold(acc, task, joint, late, obs, kin, sq * dt, dtau, dtau_s, peak, tau)
 
 
 def _err_final(a: ErrAcc, n, dt):
