@@ -141,14 +141,17 @@ def test_plugin_without_component_form_runs_through_the_adapter():
 def test_paper_scenarios_match_reference():
     """Settling times to the step; steady-state errors to 1e-6, or within twice what one ulp of
     the initial joint angles changes in the reference (the discrete sliding mode amplifies
-    rounding: docs/performance.md)."""
-    for name, err in (("joint", "e_ss_rad"), ("task", "eps_ss_mm"), ("s1", "eps_ss_mm"), ("s2", "eps_ss_mm")):
-        p, cfg = smojax.scenario(name)
-        pu = p._replace(init=p.init._replace(q0=jnp.nextafter(p.init.q0, jnp.inf)))
-        r = smojax.simulate_batch(jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), p, pu),
+    rounding: docs/performance.md). S1 and S2 share one configuration, so one batch each way."""
+    stack = lambda ps: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *ps)  # noqa: E731
+    ulp = lambda p: p._replace(init=p.init._replace(q0=jnp.nextafter(p.init.q0, jnp.inf)))  # noqa: E731
+    for names, err in ((("joint",), "e_ss_rad"), (("task",), "eps_ss_mm"), (("s1", "s2"), "eps_ss_mm")):
+        ps = [smojax.scenario(n)[0] for n in names]
+        cfg = smojax.scenario(names[0])[1]
+        r = smojax.simulate_batch(stack([q for p in ps for q in (p, ulp(p))]),
                                   dataclasses.replace(cfg, engine="reference")).metrics
-        c = smojax.simulate(p, dataclasses.replace(cfg, engine="components")).metrics
-        assert float(c.t_settle_s) == float(r.t_settle_s[0]), name
-        a = float(getattr(r, err)[0])
-        spread = abs(float(getattr(r, err)[1]) - a)
-        assert abs(float(getattr(c, err)) - a) <= max(1e-6 * abs(a), 2.0 * spread), (name, err)
+        c = smojax.simulate_batch(stack(ps), dataclasses.replace(cfg, engine="components")).metrics
+        for k, name in enumerate(names):
+            assert float(c.t_settle_s[k]) == float(r.t_settle_s[2 * k]), name
+            a = float(getattr(r, err)[2 * k])
+            spread = abs(float(getattr(r, err)[2 * k + 1]) - a)
+            assert abs(float(getattr(c, err)[k]) - a) <= max(1e-6 * abs(a), 2.0 * spread), (name, err)
