@@ -61,6 +61,8 @@ def _run(study, out, chunk_size):
     return robustness.write_report(study, ds, str(out))
 
 
+@pytest.mark.slow  # three full studies (one in a 4-device subprocess): the suite's longest; the sweep-level
+# chunk-size and device-count invariance stay in the default run (test_sweep.py, test_devices.py)
 def test_same_seed_same_summary_whatever_the_chunk_size_and_device_count(tmp_path):
     path = _write(tmp_path, SMALL)
     study = robustness.load(path)
