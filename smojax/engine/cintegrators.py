@@ -16,20 +16,11 @@ import jax
 from smojax._algebra import identity_plus
 
 
-def _gchi_terms(x, st, adds: bool, gchi):
-    """The stiff terms' contributions ``(to qd', to delta')`` per robot."""
-    mg = tuple(st.M[i] @ gchi[i] for i in (0, 1))
-    if adds:
-        return tuple(-v for v in mg), None
-    return None, mg
-
-
 def full_derivative(x, dx, st, adds: bool):
     """The full time derivative from explicit parts and stiff terms."""
-    gchi = tuple(st.G[i] * (x.qd[i] - x.delta[i]) for i in (0, 1))
-    to_qd, to_delta = _gchi_terms(x, st, adds, gchi)
-    qd = tuple(dx.qd[i] + to_qd[i] for i in (0, 1)) if adds else dx.qd
-    delta = dx.delta if adds else tuple(dx.delta[i] + to_delta[i] for i in (0, 1))
+    mg = tuple(st.M[i] @ (st.G[i] * (x.qd[i] - x.delta[i])) for i in (0, 1))
+    qd = tuple(dx.qd[i] - mg[i] for i in (0, 1)) if adds else dx.qd
+    delta = dx.delta if adds else tuple(dx.delta[i] + mg[i] for i in (0, 1))
     xhat = tuple(dx.xhat[i] - st.Gx[i] * st.xtilde[i] for i in (0, 1))
     return dx._replace(qd=qd, delta=delta, xhat=xhat)
 

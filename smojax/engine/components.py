@@ -85,11 +85,10 @@ class CDiag(NamedTuple):
 def _pair_measurements(v: View, i: int) -> Measurements:
     """The reference-form record of a view (robot ``i``'s own side at index ``i``)."""
     s = (v.own, v.other) if i == 0 else (v.other, v.own)
-    vs = lambda f: jnp.stack([getattr(s[0], f).array(), getattr(s[1], f).array()])  # noqa: E731
-    ms = lambda f: jnp.stack([getattr(s[0], f).array(), getattr(s[1], f).array()])  # noqa: E731
-    return Measurements(v.t, vs("q"), vs("qd"), vs("x"), ms("H"), ms("C"), ms("jbar"), ms("jbar_dot"),
-                        vs("xhat_dot"), vs("kin_inj"), vs("xtilde"), jnp.stack([s[0].qd_norm, s[1].qd_norm]),
-                        vs("f_sensed"))
+    st = lambda f: _stack((getattr(s[0], f), getattr(s[1], f)))  # noqa: E731
+    return Measurements(v.t, st("q"), st("qd"), st("x"), st("H"), st("C"), st("jbar"), st("jbar_dot"),
+                        st("xhat_dot"), st("kin_inj"), st("xtilde"), jnp.stack([s[0].qd_norm, s[1].qd_norm]),
+                        st("f_sensed"))
 
 
 def _adapter(ctrl) -> ComponentLaw:
@@ -234,6 +233,11 @@ def _sensed(side: Side, p: Params, li, i: int, dv: Derived) -> Side:
     return side._replace(q=q_m, qd=qd_m, x=x_m, trig=tr, xhat_dot=side.jbar @ qd_m + side.kin_inj)
 
 
+def _packet(sides) -> chan.Packet:
+    """The packets the two robots send (the reference's array form, for the ring buffer)."""
+    return chan.Packet(*(_stack((getattr(sides[0], k), getattr(sides[1], k))) for k in ("q", "qd", "x", "xhat_dot")))
+
+
 def _received(side: Side, used, j: int) -> Side:
     q = vec(used.q[j])
     return side._replace(q=q, qd=vec(used.qd[j]), x=vec(used.x[j]), xhat_dot=vec(used.xhat_dot[j]), trig=pc.trig(q))
@@ -245,7 +249,7 @@ def _controllers(p: Params, cfg: SimConfig, t, sides, z, li):
     link = None
     views = (View(t, sides[0], sides[1]), View(t, sides[1], sides[0]))
     if cfg.channel:
-        sent = chan.Packet(*(jnp.stack([sides[0][k].array(), sides[1][k].array()]) for k in (0, 1, 2, 8)))
+        sent = _packet(sides)
         used = chan.received(li, sent)
         link = chan.Link(sent, used)
         views = (View(t, sides[0], _received(sides[1], used, 1)), View(t, sides[1], _received(sides[0], used, 0)))
@@ -295,8 +299,12 @@ class Known(NamedTuple):
     exo: Exo
 
 
+def _trig_pair(x: CState):
+    return (pc.trig(x.q[0]), pc.trig(x.q[1]))
+
+
 def known(p: Params, t, x) -> Known:
-    return Known((pc.trig(x.q[0]), pc.trig(x.q[1])), exogenous(p, t))
+    return Known(_trig_pair(x), exogenous(p, t))
 
 
 def vector_field(t, x: CState, kn: Known, p: Params, cfg: SimConfig, li=None, token=None, dv: Derived | None = None):
@@ -380,10 +388,6 @@ def _finite(tree) -> jax.Array:
     return ok
 
 
-def _trig_pair(x: CState):
-    return (pc.trig(x.q[0]), pc.trig(x.q[1]))
-
-
 def make_step(p: Params, cfg: SimConfig):
     """The scan body ``step(carry, i) -> (carry, (state, diag))`` of one setting, in component form.
 
@@ -461,8 +465,7 @@ def initial_carry(p: Params, cfg: SimConfig, acc: Acc):
     ch = None
     if cfg.channel:
         sides = tuple(r.side for r in _measure(t0, x0, kn.trig, p, cfg, derive(p, cfg)))
-        pkt = chan.Packet(*(jnp.stack([sides[0][k].array(), sides[1][k].array()]) for k in (0, 1, 2, 8)))
-        ch = chan.init_channel(pkt, cfg.n_slots)
+        ch = chan.init_channel(_packet(sides), cfg.n_slots)
     return (jnp.zeros((), jnp.int32), x0, kn, acc, jnp.asarray(STATUS_OK, jnp.int32), jnp.asarray(jnp.inf, dtype), ch)
 
 

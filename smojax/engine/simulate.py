@@ -76,13 +76,15 @@ def _segment(n: int) -> int:
     return max(1, int(round(math.sqrt(n))))
 
 
-def _steps(n: int):
-    """The scan's ``xs``: the step indices ``0 .. n-1`` (int32, unbatched under ``vmap``)."""
-    return jnp.arange(n, dtype=jnp.int32)
+def _steps(n: int, indexed: bool = True):
+    """The scan's ``xs``: the step indices ``0 .. n-1`` (int32, unbatched under ``vmap``) for the
+    component engine's materialisation points, ``None`` for the reference engine (which reads no
+    index; an ``xs`` costs it a kernel per step, 45 % of a one-setting step)."""
+    return jnp.arange(n, dtype=jnp.int32) if indexed else None
 
 
-def scan_checkpointed(body, carry, n: int):
-    """``lax.scan(body, carry, arange(n))[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
+def scan_checkpointed(body, carry, n: int, indexed: bool = True):
+    """``lax.scan(body, carry, _steps(n))[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
 
     An outer scan over rematerialised (``jax.checkpoint``) inner scans of about ``sqrt(n)`` steps.
     """
@@ -91,11 +93,11 @@ def scan_checkpointed(body, carry, n: int):
 
     @jax.checkpoint
     def block(c, _):
-        return jax.lax.scan(body, c, _steps(seg))[0], None
+        return jax.lax.scan(body, c, _steps(seg, indexed), length=seg)[0], None
 
     carry, _ = jax.lax.scan(block, carry, None, length=outer)
     if rest:
-        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, _steps(rest))[0])(carry)
+        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, _steps(rest, indexed), length=rest)[0])(carry)
     return carry
 
 
@@ -114,15 +116,16 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
     dtype = jnp.dtype(cfg.dtype)
     p = cast_tree(p, dtype)
     eng = _ENGINES[cfg.engine]
+    indexed = cfg.engine == "components"
     step = eng.make_step(p, cfg)
     carry = eng.initial_carry(p, cfg, dtype)
     k = cfg.save_every
     if k is None:
         body = lambda c, i: (step(c, i)[0], None)  # noqa: E731
         if remat:
-            carry = scan_checkpointed(body, carry, cfg.n_steps)
+            carry = scan_checkpointed(body, carry, cfg.n_steps, indexed)
         else:
-            carry, _ = jax.lax.scan(body, carry, _steps(cfg.n_steps))
+            carry, _ = jax.lax.scan(body, carry, _steps(cfg.n_steps, indexed), length=cfg.n_steps)
         traj = None
     else:
         if remat:
@@ -141,7 +144,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
             return c, rec
 
         if k == 1:  # every step: the body itself (a one-step inner loop would be inlined and fused differently)
-            carry, rec = jax.lax.scan(step, carry, _steps(cfg.n_steps))
+            carry, rec = jax.lax.scan(step, carry, _steps(cfg.n_steps, indexed), length=cfg.n_steps)
         else:
             carry, rec = jax.lax.scan(block, carry, None, length=cfg.n_steps // k)
         xs, ds = jax.vmap(lambda r: eng.record(r, cfg))(rec)
@@ -211,6 +214,7 @@ def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20)
     dtype = jnp.dtype(config.dtype)
 
     eng = _ENGINES[config.engine]
+    indexed = config.engine == "components"
 
     def start(p):
         p = cast_tree(p, dtype)
@@ -219,7 +223,7 @@ def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20)
     def advance(p, carry):
         p = cast_tree(p, dtype)
         step = eng.make_step(p, config)
-        return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, _steps(seg))[0]
+        return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, _steps(seg, indexed), length=seg)[0]
 
     def finish(carry):
         x, acc, status, t_fail = eng.unpack(carry, config)
