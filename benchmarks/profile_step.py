@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/profile_step.py [--batch B] [--steps N] [--scenario joint|s1] [--top K]
+    python benchmarks/profile_step.py [--batch B] [--steps N] [--scenario joint|s1] [--engine reference|components] [--top K]
 
 Runs the lean joint (or S1) configuration of ``benchmarks/throughput.py`` under
 ``jax.profiler`` (a Perfetto trace in a temporary folder), sums the duration of each XLA
@@ -68,10 +68,11 @@ def main():
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--scenario", default="joint", choices=["joint", "s1"])
     ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    ap.add_argument("--engine", default="reference", choices=["reference", "components"])
     ap.add_argument("--top", type=int, default=20)
     args = ap.parse_args()
     p, cfg = scenario(args.scenario, horizon=args.steps * 1e-3, dt=1e-3, dtype=args.dtype,
-                      plant_errors=False, saturation=False)
+                      plant_errors=False, saturation=False, engine=args.engine)
     bp = broadcast_params(p, args.batch)
     jax.block_until_ready(simulate_batch(bp, cfg))
     t0 = time.perf_counter()

@@ -260,19 +260,23 @@ def _controllers(p: Params, cfg: SimConfig, t, sides, z, li):
 # ----------------------------------------------------------------------------- vector field
 
 
-def _materialize(tree, token):
-    """Make XLA compute ``tree`` once, into buffers.
+def _materialize(fn, token):
+    """``fn()``, computed once, into buffers.
 
-    A conditional on ``token`` (always true at run time, unknown to the compiler; unbatched, so
-    ``vmap`` keeps the conditional) whose operands and results are buffers. Without it XLA fuses
-    the flat element-wise graph above into every consumer below and evaluates it there again:
-    the finiteness test of ~50 leaves once per carry leaf, the vector field once per state
-    component (measured: 3.5x the instructions and 0.3x the speed; docs/performance.md).
-    ``lax.optimization_barrier`` does not stop that fusion on the CPU.
+    ``fn()`` is evaluated inside a conditional on ``token`` (always true at run time, unknown to
+    the compiler; unbatched, so ``vmap`` keeps the conditional), whose results are buffers.
+    Without it XLA fuses the flat element-wise graph into every consumer below and evaluates it
+    there again: the finiteness test of ~50 leaves once per carry leaf, the vector field once
+    per state component (measured: 3.5x the instructions and 0.3x the speed;
+    docs/performance.md). ``lax.optimization_barrier`` does not stop that fusion on the CPU.
+    The computation sits inside the branch, not in front of an identity branch, so that its
+    results are written once into the conditional's buffers instead of being copied there leaf
+    by leaf.
     """
     if token is None:
-        return tree
-    return jax.lax.cond(token, lambda t: t, lambda t: jax.tree_util.tree_map(jnp.zeros_like, t), tree)
+        return fn()
+    shapes = jax.eval_shape(fn)
+    return jax.lax.cond(token, fn, lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes))
 
 
 class Exo(NamedTuple):
@@ -320,8 +324,7 @@ def vector_field(t, x: CState, kn: Known, p: Params, cfg: SimConfig, li=None, to
     rob = _measure(t, x, trig, p, cfg, dv)
     sides = tuple(r.side for r in rob)
     csides = tuple(_sensed(s, p, li, i, dv) for i, s in enumerate(sides)) if cfg.sensors else sides
-    tau_ctrl, dz, link = _controllers(p, cfg, t, csides, x.ctrl, li)
-    tau_ctrl, dz = _materialize((tau_ctrl, dz), token)
+    tau_ctrl, dz, link = _materialize(lambda: _controllers(p, cfg, t, csides, x.ctrl, li), token)
     adds = cfg.uses_observer
     unc, smo = p.unc, p.smo
     th = kn.exo.theta
@@ -410,25 +413,25 @@ def make_step(p: Params, cfg: SimConfig):
         li = chan.link_input(ch, p.imp, n, t, dt, cfg.n_slots, cfg.sensors, dtype) if linked else None
 
         def vf(tt, xx, kk):
-            dx, st, d = vector_field(tt, xx, kk, p, cfg, li, token, dv)
-            return _materialize((dx, st, d), token)
+            return _materialize(lambda: vector_field(tt, xx, kk, p, cfg, li, token, dv), token)
 
         x_new, diag = integ(vf, t, x, kn, dt, adds, lambda tt, xx: known(p, tt, xx))
         kn_new = known(p, (n + 1).astype(dtype) * dt, x_new)
-        ok_before = status == STATUS_OK
-        finite = _finite(x_new) & _finite(diag)
-        bounded = None
-        for v in x_new.qd:
-            for c in v:
-                b = jnp.abs(c) <= p.bands.qd_max
-                bounded = b if bounded is None else bounded & b
-        new_status = jnp.where(~finite, STATUS_NONFINITE, jnp.where(~bounded, STATUS_DIVERGED, STATUS_OK))
-        fail_now = ok_before & (new_status != STATUS_OK)
-        status = jnp.where(ok_before, new_status, status)
-        t_fail = jnp.where(fail_now, t + dt, t_fail)
-        keep = ok_before & ~fail_now
-        counted = ok_before & finite
-        keep, counted, status, t_fail = _materialize((keep, counted, status, t_fail), token)
+
+        def flags():
+            ok_before = status == STATUS_OK
+            finite = _finite(x_new) & _finite(diag)
+            bounded = None
+            for v in x_new.qd:
+                for c in v:
+                    b = jnp.abs(c) <= p.bands.qd_max
+                    bounded = b if bounded is None else bounded & b
+            new_status = jnp.where(~finite, STATUS_NONFINITE, jnp.where(~bounded, STATUS_DIVERGED, STATUS_OK))
+            fail_now = ok_before & (new_status != STATUS_OK)
+            return (ok_before & ~fail_now, ok_before & finite, jnp.where(ok_before, new_status, status),
+                    jnp.where(fail_now, t + dt, t_fail))
+
+        keep, counted, status, t_fail = _materialize(flags, token)
         sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         x_out = jax.tree_util.tree_map(sel, x_new, x)
         kn_out = jax.tree_util.tree_map(sel, kn_new, kn)
