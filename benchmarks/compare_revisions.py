@@ -1,0 +1,102 @@
+"""Before and after a change: the engine's throughput at two git revisions, interleaved.
+
+Usage::
+
+    python benchmarks/compare_revisions.py BEFORE [AFTER] [--rounds R] [--engine E] [--json FILE]
+
+``BEFORE`` and ``AFTER`` are git revisions of this repository (``AFTER`` defaults to the working
+tree). Each is checked out into a temporary worktree; then, ``R`` times (default 4), one
+process per revision runs the benchmark workload of ``benchmarks/throughput.py`` (joint SMOBC,
+semi-implicit, dt = 1 ms, one host device) at B = 64, 1024 and 8192 in float64 and float32,
+the two revisions alternating so that the machine's drift falls on both. Printed: each
+round's ratio after / before per row, and their median. On a shared machine a single pair can
+be off by 30 % or more; read the medians, and the spread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROWS = [(dtype, batch) for dtype in ("float64", "float32") for batch in (64, 1024, 8192)]
+
+_CHILD = r"""
+import json, sys, time
+import jax
+jax.config.update("jax_enable_x64", True)
+from smojax import broadcast_params, scenario, simulate_batch
+engine, rows = sys.argv[1], json.loads(sys.argv[2])
+out = {}
+for dtype, batch in rows:
+    n = int(min(3000, max(200, 2e6 // batch)))
+    p, cfg = scenario("joint", horizon=n * 1e-3, dt=1e-3, integrator="semi_implicit", dtype=dtype,
+                      plant_errors=False, saturation=False, engine=engine)
+    bp = broadcast_params(p, batch)
+    jax.block_until_ready(simulate_batch(bp, cfg))
+    best = float("inf")
+    for _ in range(2):
+        t0 = time.perf_counter()
+        jax.block_until_ready(simulate_batch(bp, cfg))
+        best = min(best, time.perf_counter() - t0)
+    out[f"{dtype} B={batch}"] = batch * n / best
+print("RESULT " + json.dumps(out))
+"""
+
+
+def _rates(src: str, engine: str) -> dict:
+    env = dict(os.environ, PYTHONPATH=src, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(ROWS)], env=env, cwd=src,
+                         capture_output=True, text=True, timeout=1800, check=True)
+    line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    return json.loads(line[len("RESULT "):])
+
+
+def _worktree(rev: str, tmp: str) -> str:
+    path = os.path.join(tmp, rev.replace("/", "_"))
+    subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", "--quiet", path, rev], check=True)
+    return path
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("before")
+    ap.add_argument("after", nargs="?", default=None, help="a revision; default: the working tree")
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--engine", default="components", choices=["reference", "components"])
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")
+    with tempfile.TemporaryDirectory(prefix="smojax-revisions-") as tmp:
+        trees = []
+        try:
+            before = _worktree(args.before, tmp)
+            trees.append(before)
+            after = ROOT if args.after is None else _worktree(args.after, tmp)
+            if args.after is not None:
+                trees.append(after)
+            ratios = {f"{d} B={b}": [] for d, b in ROWS}
+            for r in range(args.rounds):
+                b, a = _rates(before, args.engine), _rates(after, args.engine)
+                for k in ratios:
+                    ratios[k].append(a[k] / b[k])
+                print(f"round {r + 1}: " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in ratios.items()), flush=True)
+        finally:
+            for t in trees:
+                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", t], check=False)
+    print(f"\n{args.engine}, after / before ({args.after or 'working tree'} / {args.before}), {args.rounds} rounds:")
+    for k, v in ratios.items():
+        print(f"  {k:16s} median {statistics.median(v):.2f}  (" + ", ".join(f"{x:.2f}" for x in v) + ")")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"before": args.before, "after": args.after, "engine": args.engine, "ratios": ratios}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
