@@ -79,9 +79,12 @@ def ssign_gain(x, mu, exact: bool, floor):
     return 1.0 / (jnp.abs(x) + mu)
 
 
-def _iotas(sigma, lam):
-    iota1 = (2.0 - sigma) * lam ** (sigma - 1.0)
-    iota2 = (sigma - 1.0) * lam ** (sigma - 2.0)
+def _iotas(sigma, lam, power=_power):
+    """The blend coefficients of Eq. (19); ``power`` as in :func:`spow` (the component form
+    passes :func:`pow_explog`: XLA evaluates a float64 ``pow`` per element by a library call,
+    about 15 ns on the benchmark machine, three times ``exp(a log x)``)."""
+    iota1 = (2.0 - sigma) * power(lam, sigma - 1.0)
+    iota2 = (sigma - 1.0) * power(lam, sigma - 2.0)
     return iota1, iota2
 
 
@@ -89,13 +92,13 @@ def spow_and_gain(x, a, floor, power=_power):
     """``(spow(x, a), |x|^(a-1))`` from one power evaluation (``|x|`` floored in the gain)."""
     nz, ax = _safe_abs(x)
     p = power(ax, a)
-    gain = jnp.where(nz, p / jnp.maximum(ax, floor), jnp.asarray(floor, x.dtype) ** (a - 1.0))
+    gain = jnp.where(nz, p / jnp.maximum(ax, floor), power(jnp.asarray(floor, x.dtype), a - 1.0))
     return jnp.where(nz, jnp.sign(x) * p, jnp.zeros_like(x)), gain
 
 
 def phi_and_prime(x, sigma, lam, power=_power):
     """``(phi(x), phi'(x))`` sharing one power evaluation."""
-    iota1, iota2 = _iotas(sigma, lam)
+    iota1, iota2 = _iotas(sigma, lam, power)
     ax = jnp.abs(x)
     outer = ax >= lam
     axo = jnp.where(outer, ax, lam * jnp.ones_like(x))
@@ -114,7 +117,7 @@ def phi(x, sigma, lam, power=_power):
       lam: blend half-width ``lambda > 0`` (same unit as ``x``).
       power: as in :func:`spow`.
     """
-    iota1, iota2 = _iotas(sigma, lam)
+    iota1, iota2 = _iotas(sigma, lam, power)
     inner = iota1 * x + iota2 * x * jnp.abs(x)
     outer_x = jnp.where(jnp.abs(x) >= lam, x, lam * jnp.ones_like(x))
     return jnp.where(jnp.abs(x) >= lam, spow(outer_x, sigma, power), inner)
