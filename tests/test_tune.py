@@ -72,3 +72,22 @@ def test_optimise_reduces_the_objective():
     assert res.history.shape == (9, 2)
     assert np.all(np.isfinite(res.history))
     assert res.history[-1, 0] < 0.9 * res.history[0, 0]
+
+
+@pytest.mark.parametrize("mode", ["forward", pytest.param("reverse", marks=pytest.mark.slow)])
+def test_component_form_gradient_equals_finite_differences_and_the_reference(mode):
+    # the component form differentiates through its materialisation conditionals (reverse
+    # mode: slow, for the suite's time budget; the explicit scheme keeps the map smooth)
+    trainable = Trainable("task.k5", transform="softplus")
+    grads = {}
+    for engine in ("components", "reference"):
+        p, cfg = scenario("s1", horizon=0.03, integrator="euler", dt=1e-4, engine=engine)
+        p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
+        loss = jax.jit(make_loss(p, cfg, (trainable,), SMOOTH))
+        u = initial_u(p, (trainable,))
+        val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
+        grads[engine] = np.asarray(g)
+        if engine == "components":
+            assert np.all(np.isfinite(grads[engine]))
+            np.testing.assert_allclose(grads[engine], _fd(loss, u), rtol=1e-4, atol=1e-9 * abs(float(val)))
+    np.testing.assert_allclose(grads["components"], grads["reference"], rtol=1e-8)
