@@ -21,10 +21,11 @@ Compared in one process:
 * ``xla_scalar_tuned``: the ``(B,)`` layout with ``|x|^a`` as ``exp(a log|x|)`` and the
   joint angles' sines and cosines carried from the previous step (so XLA evaluates each
   once instead of once per consuming fusion), with XLA's default code generation and with
-  ``codegen = "reproducible"`` (``[B,reproducible]``);
+  ``codegen = "reproducible"`` (``[B,reproducible]``); and the same in the ``(2, B)`` layout
+  (``[2B]``: both robots in every kernel);
 * ``numpy``: the same hand-written step on NumPy arrays (single-threaded).
 
-Each row also reports its fraction of the ceiling: the faster of the two tuned rows.
+Each row also reports its fraction of the ceiling: the fastest of the tuned rows.
 Also printed: XLA's op statistics of the optimised step (fusions, batched dots,
 reductions, and the number of sine/cosine/power ops after fusion, i.e. with XLA's
 duplication into consumer fusions).
@@ -123,10 +124,15 @@ def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla"):
                 new = a + b
                 return ((new, trig(new[0], new[1]), trig(new[6], new[7])) if tuned else new), None
             o = (lambda x: x[:, ::-1]) if layout == "B2" else (lambda x: x[::-1])
-            q1, q2, w1, w2, d1, d2 = c
-            return m._semi_implicit(t, DT, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2), None
+            st, tr = c if tuned else (c, None)
+            q1, q2, w1, w2, d1, d2 = st
+            new = m._semi_implicit(t, DT, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2, tr)
+            return ((new, trig(new[0], new[1])) if tuned else new), None
 
-        c0 = (S, trig(S[0], S[1]), trig(S[6], S[7])) if (tuned and layout == "B") else S
+        if tuned:
+            c0 = (S, trig(S[0], S[1]), trig(S[6], S[7])) if layout == "B" else (S, trig(S[0], S[1]))
+        else:
+            c0 = S
         return jax.lax.scan(body, c0, jnp.arange(n, dtype=dtype))[0]
 
     f = jit_codegen(run, codegen)
@@ -161,10 +167,11 @@ def main():
             rows.append(("engine_components[xla]",) + bench_engine(B, dtype_name, args.steps, "components", "xla"))
             for layout in ("B", "B2", "2B"):
                 rows.append((f"xla_scalar[{layout}]",) + bench_xla_scalar(B, dtype, args.steps, layout))
+            rows.append(("xla_scalar_tuned[2B]",) + bench_xla_scalar(B, dtype, args.steps, "2B", tuned=True))
             rows.append(("xla_scalar_tuned[B]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True))
             rows.append(("xla_scalar_tuned[B,reproducible]",)
                         + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True, codegen="reproducible"))
-            ceiling = max(rows[-1][1], rows[-2][1])  # the faster code generation of the fastest formulation
+            ceiling = max(r[1] for r in rows[-3:])  # the fastest tuned formulation and code generation
             for impl, rate, stats in rows:
                 records.append({"impl": impl, "dtype": dtype_name, "batch": B, "integrator": "semi_implicit",
                                 "setting_steps_per_s": rate, "ratio_to_numpy": rate / base,

@@ -57,3 +57,28 @@ def test_carried_trig_and_explog_variant_is_the_same_step():
     want = ref._semi_implicit(0.0, 1e-3, tuple(np.asarray(x) for x in P), 0, *[np.asarray(x) for x in
                       (qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2)])
     np.testing.assert_allclose(np.stack(got), np.stack(want), rtol=1e-13, atol=1e-15)
+
+
+def test_carried_trig_variant_in_the_robot_stacked_layout_is_the_same_step():
+    """``xla_scalar_tuned[2B]``: both robots on a leading axis, own sines carried."""
+    import jax
+    import jax.numpy as jnp
+
+    p, _ = scenario("joint")
+    B = 3
+    P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in ref.params_from(p))
+    s = [jnp.asarray(x) for x in ref.initial_state(p, B)]
+    S = [jnp.stack([s[i], s[i + 6]], 0) for i in range(6)]
+    m = ceiling._jax_reference(pow_explog=True)
+    q1, q2, w1, w2, d1, d2 = S
+    o = lambda x: x[::-1]  # noqa: E731
+    trig = (jnp.cos(q1), jnp.sin(q1), jnp.cos(q2), jnp.sin(q2))
+    with jax.numpy_dtype_promotion("standard"):
+        got = m._semi_implicit(0.0, 1e-3, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2, trig)
+    Pn = tuple(np.asarray(x) for x in ref.params_from(p))
+    for r in (0, 1):
+        sn = [np.asarray(x) for x in ref.initial_state(p, B)]
+        own, oth = sn[6 * r:6 * r + 6], sn[6 * (1 - r):6 * (1 - r) + 6]
+        want = ref._semi_implicit(0.0, 1e-3, Pn, r, own[0], own[1], own[2], own[3], oth[0], oth[1], oth[2], oth[3],
+                                  own[4], own[5])
+        np.testing.assert_allclose(np.stack([g[r] for g in got]), np.stack(want), rtol=1e-13, atol=1e-15)
