@@ -155,5 +155,5 @@ def log(x, kind: str = "vectorised"):
 
 
 def sin(x, kind: str = "vectorised"):
-    """Sine alone (the cosine's polynomial is dead code and removed by XLA)."""
+    """Sine alone (both polynomials are evaluated: the quadrant decides which one is the sine)."""
     return sincos(x, kind)[0]

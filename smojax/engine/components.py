@@ -21,6 +21,7 @@ the reference's array form (it is indexed by the delay), packed and unpacked onc
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -418,7 +419,7 @@ def make_step(p: Params, cfg: SimConfig):
         x_new, diag = integ(vf, t, x, kn, dt, adds, lambda tt, xx: known(p, tt, xx))
         kn_new = known(p, (n + 1).astype(dtype) * dt, x_new)
 
-        def flags():
+        def flags(status, t_fail):
             ok_before = status == STATUS_OK
             finite = _finite(x_new) & _finite(diag)
             bounded = None
@@ -431,7 +432,7 @@ def make_step(p: Params, cfg: SimConfig):
             return (ok_before & ~fail_now, ok_before & finite, jnp.where(ok_before, new_status, status),
                     jnp.where(fail_now, t + dt, t_fail))
 
-        keep, counted, status, t_fail = _materialize(flags, token)
+        keep, counted, status, t_fail = _materialize(functools.partial(flags, status, t_fail), token)
         sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         x_out = jax.tree_util.tree_map(sel, x_new, x)
         kn_out = jax.tree_util.tree_map(sel, kn_new, kn)
