@@ -59,8 +59,9 @@ def test_second_call_with_new_values_does_not_recompile():
     assert np.isfinite(float(r2.metrics.eps_final_mm))
 
 
-def test_failing_setting_does_not_leak_into_the_batch():
-    p, cfg = scenario("joint", horizon=0.5)
+@pytest.mark.parametrize("engine", ["reference", "components"])
+def test_failing_setting_does_not_leak_into_the_batch(engine):
+    p, cfg = scenario("joint", horizon=0.5, engine=engine)
     good1 = p
     diverging = p._replace(init=p.init._replace(qd0=jnp.full((2, 2), 500.0)))  # |qd| > qd_max = 200
     nonfinite = p._replace(smo=p.smo._replace(K=jnp.full(2, jnp.nan)))

@@ -1,4 +1,4 @@
-"""The closed loop in component form: the default engine (``SimConfig.engine = "components"``).
+"""The closed loop in component form: an engine option (``SimConfig.engine = "components"``).
 
 The same plant, observers, controllers, channel and metrics as :mod:`smojax.engine.step`
 (the documented reference, in pair arrays; the tests hold the two to 1e-12 per step),
@@ -419,20 +419,27 @@ def make_step(p: Params, cfg: SimConfig):
         x_new, diag = integ(vf, t, x, kn, dt, adds, lambda tt, xx: known(p, tt, xx))
         kn_new = known(p, (n + 1).astype(dtype) * dt, x_new)
 
-        def flags(status, t_fail):
-            ok_before = status == STATUS_OK
+        def health():
+            """The new state's status code (one kernel runs the finiteness test of every leaf)."""
             finite = _finite(x_new) & _finite(diag)
             bounded = None
             for v in x_new.qd:
                 for c in v:
                     b = jnp.abs(c) <= p.bands.qd_max
                     bounded = b if bounded is None else bounded & b
-            new_status = jnp.where(~finite, STATUS_NONFINITE, jnp.where(~bounded, STATUS_DIVERGED, STATUS_OK))
-            fail_now = ok_before & (new_status != STATUS_OK)
-            return (ok_before & ~fail_now, ok_before & finite, jnp.where(ok_before, new_status, status),
-                    jnp.where(fail_now, t + dt, t_fail))
+            code = jnp.where(~finite, STATUS_NONFINITE, jnp.where(~bounded, STATUS_DIVERGED, STATUS_OK))
+            return code.astype(jnp.int32)
 
-        keep, counted, status, t_fail = _materialize(functools.partial(flags, status, t_fail), token)
+        def flags(status, t_fail, new_status):
+            ok_before = status == STATUS_OK
+            fail_now = ok_before & (new_status != STATUS_OK)
+            return (ok_before & ~fail_now, ok_before & (new_status != STATUS_NONFINITE),
+                    jnp.where(ok_before, new_status, status), jnp.where(fail_now, t + dt, t_fail))
+
+        # Two materialisation points: XLA's kernels have one output each, so a single stage that
+        # returned the four flags would run the finiteness test of ~50 leaves four times.
+        new_status = _materialize(health, token)
+        keep, counted, status, t_fail = _materialize(functools.partial(flags, status, t_fail, new_status), token)
         sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         x_out = jax.tree_util.tree_map(sel, x_new, x)
         kn_out = jax.tree_util.tree_map(sel, kn_new, kn)
