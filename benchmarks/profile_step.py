@@ -9,7 +9,14 @@ Runs the lean joint (or S1) configuration of ``benchmarks/throughput.py`` under
 kernel (fusion, dot, copy, ...) over the run, and attributes each fusion's time to the
 innermost smojax function of the operations it contains (in proportion to their count).
 Kernels run concurrently on the available cores, so the per-kernel sums add up to more
-than the wall time. Also prints the compiled step's op statistics.
+than the wall time. Also prints the compiled step's op statistics, and how many arithmetic
+operations XLA evaluates more than once: XLA's CPU kernels have one output each, so a value
+that several materialised outputs need is recomputed inside each of their kernels unless it
+is expensive (a division, ``exp``, ``log``, ...) or a materialisation point holds it. Counted
+per smojax function (the innermost one outside the 2x2 algebra), the compiled program's
+element-wise operations against the traced program's (whole program, both counted the same
+way; approximate per row, as JAX records some call stacks, e.g. ``jnp.where``'s, differently
+in the two).
 """
 
 from __future__ import annotations
@@ -62,6 +69,39 @@ def _frames(txt: str):
     return chain
 
 
+_ARITH = ("multiply", "add", "subtract", "divide", "negate", "abs", "sign", "maximum", "minimum", "select", "compare",
+          "and", "or", "not", "is-finite", "sine", "cosine", "log", "exponential", "power", "tanh", "sqrt")
+_ALGEBRA = ("_algebra.py", "_math.py")
+
+
+def _ops_by_function(txt: str) -> collections.Counter:
+    """Element-wise operations of an HLO module's text, by the innermost smojax function
+    outside the algebra helpers that traced them (or the algebra helper, where the recorded
+    call stack ends there)."""
+    chain = _frames(txt)
+    out = collections.Counter()
+    for op, fid in re.findall(r"= \S+ ([a-z][\w-]*)\(.*?stack_frame_id=(\d+)", txt):
+        if op not in _ARITH:
+            continue
+        ours = [(f, fn) for f, fn in chain(int(fid)) if "smojax" in f]
+        best = next(((f, fn) for f, fn in ours if not f.endswith(_ALGEBRA)), ours[0] if ours else None)
+        out[f"{best[0].split('smojax' + os.sep)[-1]}:{best[1]}" if best else "(unattributed)"] += 1
+    return out
+
+
+def recomputation(lowered, compiled_text: str, top: int) -> None:
+    """Print the compiled program's element-wise operations against the traced program's."""
+    traced = _ops_by_function(lowered.as_text(dialect="hlo", debug_info=True))
+    compiled = _ops_by_function(compiled_text)
+    t, c = sum(traced.values()), sum(compiled.values())
+    print(f"\nelement-wise operations, whole program: traced {t}, compiled {c} ({c / max(t, 1):.2f}x); "
+          "evaluated more than once, by smojax function (compiled - traced):")
+    extra = sorted(((compiled[k] - traced.get(k, 0), k) for k in compiled), reverse=True)
+    for d, k in extra[:top]:
+        if d > 0:
+            print(f"  {d:5d}  ({traced.get(k, 0)} traced)  {k}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=8192)
@@ -86,7 +126,8 @@ def main():
     for e in trace["traceEvents"]:
         if e.get("ph") == "X" and not e["name"].startswith(("$", "ThunkExecutor")):
             kernel_us[e["name"]] += e["dur"]
-    txt = compile_run(cfg, batched=True).lower(bp).compile().as_text()
+    lowered = compile_run(cfg, batched=True).lower(bp)
+    txt = lowered.compile().as_text()
     calls = dict(re.findall(r"^\s*%(\S+) = .*? calls=(%[\w.]+)", txt, re.M))
     chain = _frames(txt)
     by_fn = collections.Counter()
@@ -118,6 +159,7 @@ def main():
     print("\nby smojax function (share of kernel time):")
     for k, v in by_fn.most_common(args.top):
         print(f"  {100 * v / total:5.1f} %  {k}")
+    recomputation(lowered, txt, args.top)
 
 
 if __name__ == "__main__":
