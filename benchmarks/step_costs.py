@@ -1,0 +1,223 @@
+"""What the parts of the component-form step cost, measured in one process.
+
+Usage::
+
+    python benchmarks/step_costs.py [--part P ...] [--rounds R]
+
+Parts (all by default), on the benchmark workload of ``benchmarks/throughput.py`` (joint SMOBC,
+semi-implicit, dt = 1 ms, float64 unless named), each variant compiled side by side and timed
+in interleaved rounds (best round reported, as setting-steps per second and as a ratio to the
+first variant):
+
+* ``costs``: the step with its transcendentals replaced by cheap arithmetic (timing only: the
+  numerics are wrong): no joint-angle sines and cosines, no powers ``exp(a log x)``, neither;
+* ``elementary``: nanoseconds per element of XLA's and the polynomial (``_elementary.py``)
+  ``sin`` and ``log`` in a ``lax.scan`` at B = 8192, under XLA's fusion emitters and under the
+  element-wise loop emitters of ``codegen = "reproducible"``; and the component step with the
+  polynomial functions under ``codegen = "xla"``;
+* ``options``: XLA per-program options on top of the reproducible code generation;
+* ``rates``: the component form alone at B = 1024 and 8192 (run it once as it is and once
+  under ``taskset -c 0`` for the per-core rate);
+* ``bits``: which settings' final angles differ, bit for bit, between a batch of B and one of
+  1024 under ``codegen = "xla"`` (the batch dependence the reproducible default removes);
+* ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
+  devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
+
+Every part but ``segments`` runs on one host device (unless ``XLA_FLAGS`` says otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax import lax  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+import _elementary as el  # noqa: E402
+import elementary as elx  # noqa: E402
+
+from smojax import broadcast_params, scenario, use_host_devices  # noqa: E402
+from smojax.engine import simulate as sim  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPRO = {"xla_cpu_use_fusion_emitters": False}
+
+
+def _workload(dtype: str, batch: int, engine: str = "components"):
+    n = int(min(3000, max(200, 2e6 // batch)))
+    p, cfg = scenario("joint", horizon=n * 1e-3, dt=1e-3, integrator="semi_implicit", dtype=dtype,
+                      plant_errors=False, saturation=False, engine=engine)
+    return broadcast_params(p, batch), cfg, n
+
+
+def _compile(cfg, bp, options):
+    f = jax.jit(jax.vmap(functools.partial(sim.run, cfg=cfg)))
+    return f.lower(bp).compile(compiler_options=options) if options else f.lower(bp).compile()
+
+
+def _race(fns: dict, args, work: float, rounds: int) -> dict:
+    """Best setting-steps per second of each compiled function, rounds interleaved."""
+    for f in fns.values():
+        jax.block_until_ready(f(*args))
+    best = {k: 0.0 for k in fns}
+    for _ in range(rounds):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            best[k] = max(best[k], work / (time.perf_counter() - t0))
+    return best
+
+
+def _print(title: str, rates: dict):
+    base = next(iter(rates.values()))
+    print(title + ":  " + "  ".join(f"{k} {v:.3g} ({v / base:.2f}x)" for k, v in rates.items()), flush=True)
+
+
+def _cheap_trig(q):
+    return elx.pc.Trig(q.x * 0.9, q.x * 0.8 + 1, q.y * 0.9, q.y * 0.7 + 1, q.x + q.y, q.x - q.y + 1)
+
+
+def _install(trig: str, power: str):
+    """Rebind the component form's joint trig and powers: "xla", "poly" or "cheap"."""
+    elx._install(trig == "poly", power == "poly")
+    if trig == "cheap":
+        elx.pc.trig = _cheap_trig
+    if power == "cheap":
+        for m in elx._POW_USERS:
+            m.pow_explog = lambda x, a: x * a + 0.1
+    sim._cached.cache_clear()
+
+
+def _variants(dtype, batch, variants, rounds):
+    """``variants``: name -> (trig, power, compiler options)."""
+    bp, cfg, n = _workload(dtype, batch)
+    fns = {}
+    for name, (trig, power, opts) in variants.items():
+        _install(trig, power)
+        try:
+            fns[name] = _compile(cfg, bp, opts)
+        except Exception as e:  # noqa: BLE001 - an option this jaxlib does not know
+            print(f"  {name}: not compiled ({str(e).splitlines()[0][:100]})")
+    _install("xla", "xla")
+    return _race(fns, (bp,), batch * n, rounds)
+
+
+def part_costs(rounds):
+    v = {"step": ("xla", "xla", REPRO), "no joint trig": ("cheap", "xla", REPRO),
+         "no powers": ("xla", "cheap", REPRO), "neither": ("cheap", "cheap", REPRO)}
+    for b in (64, 8192):
+        _print(f"costs, float64 B={b}", _variants("float64", b, v, rounds))
+
+
+def part_elementary(rounds):
+    fns = {"sin, XLA": jnp.sin, "sin, polynomial": el.sin,
+           "log, XLA": lambda x: jnp.log(jnp.abs(x) + 1.0), "log, polynomial": lambda x: el.log(jnp.abs(x) + 1.0),
+           "multiply-add": lambda x: x * 1.0000001 + 1e-9}
+    x, steps = jnp.linspace(0.1, 1.0, 8192), 2000
+    for label, opts in (("fusion emitters", None), ("loop emitters", REPRO)):
+        cells = []
+        for name, f in fns.items():
+            g = jax.jit(lambda c, f=f: lax.scan(lambda a, _: (f(a) * 0.5 + 0.3, None), c, None, length=steps)[0])
+            c = g.lower(x).compile(compiler_options=opts) if opts else g.lower(x).compile()
+            rate = _race({name: c}, (x,), steps * 8192, rounds)[name]
+            cells.append(f"{name} {1e9 / rate:.2f} ns")
+        print(f"elementary, {label}: " + ", ".join(cells), flush=True)
+    v = {"reproducible": ("xla", "xla", REPRO), "xla": ("xla", "xla", {}), "xla + polynomial": ("poly", "poly", {})}
+    for b in (64, 1024, 8192):
+        _print(f"elementary in the step, float64 B={b}", _variants("float64", b, v, rounds))
+
+
+def part_options(rounds):
+    v = {"reproducible": ("xla", "xla", REPRO),
+         "vector width 512": ("xla", "xla", {**REPRO, "xla_cpu_prefer_vector_width": 512}),
+         "region analysis": ("xla", "xla", {**REPRO, "xla_cpu_copy_insertion_use_region_analysis": True}),
+         "concurrency scheduler": ("xla", "xla", {**REPRO, "xla_cpu_enable_concurrency_optimized_scheduler": True}),
+         "max isa AVX": ("xla", "xla", {**REPRO, "xla_cpu_max_isa": "AVX"}),
+         "multi-output fusion": ("xla", "xla", {**REPRO, "xla_cpu_use_multi_output_fusion": True})}
+    for dtype, b in (("float64", 64), ("float64", 8192), ("float32", 8192)):
+        _print(f"options, {dtype} B={b}", _variants(dtype, b, v, rounds))
+
+
+def part_rates(rounds):
+    for b in (1024, 8192):
+        bp, cfg, n = _workload("float64", b)
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
+        _print(f"rate, float64 B={b}, cpus {cpus}",
+               _race({"components": _compile(cfg, bp, REPRO)}, (bp,), b * n, rounds))
+
+
+def part_bits(rounds):
+    p, cfg = scenario("joint", horizon=0.5, dt=1e-3, integrator="semi_implicit", engine="components", codegen="xla")
+
+    def batch(B):
+        bp = broadcast_params(p, B)
+        q0 = np.asarray(bp.init.q0).copy()
+        q0[:, 0, 0] += np.arange(B) * 1e-3  # setting k is the same in every batch
+        return bp._replace(init=bp.init._replace(q0=jnp.asarray(q0)))
+
+    ref = np.asarray(sim.simulate_batch(batch(1024), cfg).final.q)
+    for B in (2, 3, 4, 7, 8, 12, 15, 16, 17, 24, 31, 32, 33, 64, 128, 1000):
+        x = np.asarray(sim.simulate_batch(batch(B), cfg).final.q)
+        print(f"bits, codegen xla, B={B}: settings differing from B=1024: "
+              f"{[k for k in range(B) if not np.array_equal(x[k], ref[k])]}", flush=True)
+
+
+def part_segments(rounds):
+    from smojax.studies import executor as ex
+    from smojax.studies.plan import load
+
+    sw = load(os.path.join(HERE, "sweep_10k_components.toml"))
+    rows = np.arange(5000)
+    orig = sim.compile_segmented
+
+    def run(segments):
+        if segments is None:
+            return ex.run_chunk(sw, rows, 5000)
+        ex.compile_segmented = lambda cfg, batched=True: orig(cfg, batched, segments)
+        try:
+            return ex.run_chunk(sw, rows, 5000, on_progress=lambda _: None)
+        finally:
+            ex.compile_segmented = orig
+
+    modes = {"one piece": None, "20 segments": 20, "5 segments": 5}
+    for s in modes.values():
+        run(s)
+    best = {k: float("inf") for k in modes}
+    for _ in range(rounds):
+        for k, s in modes.items():
+            t0 = time.perf_counter()
+            run(s)
+            best[k] = min(best[k], time.perf_counter() - t0)
+    print("segments, one 5000-setting chunk: " + ", ".join(f"{k} {v:.2f} s" for k, v in best.items()), flush=True)
+
+
+PARTS = {"costs": part_costs, "elementary": part_elementary, "options": part_options, "rates": part_rates,
+         "bits": part_bits, "segments": part_segments}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", nargs="+", choices=list(PARTS), default=list(PARTS))
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")
+    if "segments" in args.part:
+        use_host_devices()  # the sweep executor's devices; the other parts run on one device
+    print(f"devices: {len(jax.devices())} x {jax.devices()[0].platform}, cores: {os.cpu_count()}")
+    for name in args.part:
+        PARTS[name](args.rounds)
+
+
+if __name__ == "__main__":
+    main()
