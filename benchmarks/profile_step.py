@@ -152,7 +152,7 @@ def main():
           f"{args.batch * args.steps / wall:.3g} setting-steps/s; kernel time {total / 1e3 / args.steps:.3f} ms per step")
     ops = collections.Counter(re.findall(r"= \S+ ([a-z][\w-]*)\(", txt))
     print("compiled step: " + ", ".join(f"{k} {ops[k]}" for k in
-                                        ("fusion", "dot", "reduce", "concatenate", "copy", "sine", "cosine", "power")))
+                                        ("fusion", "dot", "reduce", "concatenate", "copy", "sine", "cosine", "power", "is-finite")))
     print(f"\ntop {args.top} kernels (share of kernel time):")
     for k, v in kernel_us.most_common(args.top):
         print(f"  {100 * v / total:5.1f} %  {k}")
