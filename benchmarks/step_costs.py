@@ -20,6 +20,8 @@ first variant):
   under ``taskset -c 0`` for the per-core rate);
 * ``bits``: which settings' final angles differ, bit for bit, between a batch of B and one of
   1024 under ``codegen = "xla"`` (the batch dependence the reproducible default removes);
+* ``metrics``: all metrics against ``SimConfig.metrics`` set to ``sweep_10k``'s ``[metrics] keep``
+  and to the settling time alone, on sweep_10k's step (S1) and the joint workload, both step forms;
 * ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
   devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
 
@@ -201,8 +203,32 @@ def part_segments(rounds):
     print("segments, one 5000-setting chunk: " + ", ".join(f"{k} {v:.2f} s" for k, v in best.items()), flush=True)
 
 
+SWEEP_10K_KEEP = ("t_settle_s", "eps_ss_mm", "eps_d_mm", "eps_peak_mm", "iae_task_mm_s", "tv_tau_Nm",
+                  "obs_err_max_Nm", "effort_N2m2s")  # benchmarks/sweep_10k.toml's [metrics] keep
+
+
+def part_metrics(rounds):
+    """All metrics against ``SimConfig.metrics`` = sweep_10k's keep and = the settling time alone, on
+    sweep_10k's step (S1, task SMOBC, dt = 2 ms) and on the joint workload, both step forms."""
+    import dataclasses
+
+    sel = {"all metrics": None, "sweep_10k keep": SWEEP_10K_KEEP, "t_settle_s only": ("t_settle_s",)}
+    for engine in ("components", "reference"):
+        for work in ("s1", "joint"):
+            for b in (64, 2500):
+                if work == "joint":
+                    bp, cfg, n = _workload("float64", b, engine)
+                else:
+                    n = int(min(3000, max(200, 2e6 // b)))
+                    p, cfg = scenario("s1", horizon=n * 2e-3, dt=2e-3, engine=engine, plant_errors=False,
+                                      saturation=False)
+                    bp = broadcast_params(p, b)
+                fns = {k: _compile(dataclasses.replace(cfg, metrics=m), bp, REPRO) for k, m in sel.items()}
+                _print(f"metrics, {engine}, {work}, float64 B={b}", _race(fns, (bp,), b * n, rounds))
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "options": part_options, "rates": part_rates,
-         "bits": part_bits, "segments": part_segments}
+         "bits": part_bits, "segments": part_segments, "metrics": part_metrics}
 
 
 def main():

@@ -405,6 +405,7 @@ def make_step(p: Params, cfg: SimConfig):
     adds = cfg.uses_observer
     linked = cfg.channel or cfg.sensors
     dv = derive(p, cfg)  # outside the body: a loop invariant of the scan
+    fields = cfg.accumulated
 
     def step(carry, i):
         n, x, kn, acc, status, t_fail, ch = carry
@@ -443,7 +444,7 @@ def make_step(p: Params, cfg: SimConfig):
         sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         x_out = jax.tree_util.tree_map(sel, x_new, x)
         kn_out = jax.tree_util.tree_map(sel, kn_new, kn)
-        acc_new = metrics_update(acc, diag, t, dt, p.bands)
+        acc_new = metrics_update(acc, diag, t, dt, p.bands, fields)
         acc_out = jax.tree_util.tree_map(lambda a, b: jnp.where(counted, a, b), acc_new, acc)
         if cfg.channel:
             ch_new = chan.push(ch, n, diag.link, cfg.n_slots)

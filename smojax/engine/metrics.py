@@ -175,6 +175,106 @@ METRICS: dict[str, MetricInfo] = {
 
 DIFFERENTIABLE: tuple[str, ...] = tuple(k for k, v in METRICS.items() if v.differentiable)
 
+# ----------------------------------------------------------------------------- metric selection
+
+# The accumulator fields each metric's finaliser reads ("task.last_out" is a field of an ErrAcc;
+# "space" stands for the controller's own space, task or joint). One entry per metric (a test
+# checks them against METRICS and against the finaliser).
+_READS: dict[str, tuple[str, ...]] = {
+    "eps_d_mm": ("task.total",),
+    "eps_d_x_mm": ("task.comp",),
+    "eps_d_y_mm": ("task.comp",),
+    "eps_ss_mm": ("task.total_at_out",),
+    "eps_ss_x_mm": ("task.comp_at_out",),
+    "eps_ss_y_mm": ("task.comp_at_out",),
+    "eps_final_mm": ("task.final",),
+    "eps_peak_mm": ("task.peak",),
+    "iae_task_mm_s": ("task.iae",),
+    "itae_task_mm_s2": ("task.itae",),
+    "t_settle_task_s": ("task.last_out",),
+    "e_d_rad": ("joint.total",),
+    "e_ss_rad": ("joint.total_at_out",),
+    "e_final_rad": ("joint.final",),
+    "e_peak_rad": ("joint.peak",),
+    "iae_joint_rad_s": ("joint.iae",),
+    "itae_joint_rad_s2": ("joint.itae",),
+    "t_settle_joint_s": ("joint.last_out",),
+    "t_settle_s": ("space.last_out",),
+    "obs_err_mean_Nm": ("obs_sum", "obs_n"),
+    "obs_err_max_Nm": ("obs_max",),
+    "xtilde_mean_mm": ("kin_sum", "obs_n"),
+    "xtilde_max_mm": ("kin_max",),
+    "effort_N2m2s": ("effort",),
+    "tv_tau_Nm": ("tv", "tau_prev"),
+    "t_out_smooth_s": ("space.t_out",),
+    "tv_smooth_Nm": ("tv_smooth", "tau_prev"),
+    "tau_peak_Nm": ("tau_peak",),
+}
+# What an error accumulator's fields are updated from, besides themselves (the band needs e0).
+_ERR_NEEDS = {"total_at_out": ("total", "last_out"), "comp_at_out": ("comp", "last_out"), "last_out": ("e0",),
+              "t_out": ("e0",)}
+
+
+def check_selection(metrics) -> tuple[str, ...] | None:
+    """``metrics`` as the canonical selection: ``None`` (all) or the names in :data:`METRICS` order.
+
+    Raises:
+      ValueError: for an empty selection, a non-string or an unknown name.
+    """
+    if metrics is None:
+        return None
+    names = (metrics,) if isinstance(metrics, str) else metrics
+    try:
+        names = tuple(names)
+    except TypeError:
+        raise ValueError(f"SimConfig.metrics: got {metrics!r}; allowed: None (all) or a list of metric names") from None
+    if not names:
+        raise ValueError("SimConfig.metrics: got an empty list; allowed: None (all) or one metric name or more")
+    for m in names:
+        if m not in METRICS:
+            raise ValueError(f"SimConfig.metrics: got {m!r}; allowed: {', '.join(METRICS)}")
+    return tuple(k for k in METRICS if k in names)
+
+
+def accumulated(metrics: tuple[str, ...] | None, space: str) -> frozenset[str] | None:
+    """The accumulator fields the metrics ``metrics`` need (``None``: all fields).
+
+    Args:
+      metrics: a selection as :func:`check_selection` returns it.
+      space: ``"task"`` or ``"joint"``, the controller's space (for ``t_settle_s``, ``t_out_smooth_s``).
+    """
+    if metrics is None:
+        return None
+    fields = set()
+    for m in metrics:
+        for f in _READS[m]:
+            group, _, name = f.rpartition(".")
+            group = space if group == "space" else group
+            todo = [name]
+            while todo:
+                leaf = todo.pop()
+                fields.add(f"{group}.{leaf}" if group else leaf)
+                todo += [d for d in _ERR_NEEDS.get(leaf, ()) if group and f"{group}.{d}" not in fields]
+    return frozenset(fields)
+
+
+def keep_fields(new: Acc, old: Acc, fields: frozenset[str] | None) -> Acc:
+    """``new`` with every field outside ``fields`` left at its value in ``old``.
+
+    Inside the scan this leaves those fields unchanged from the initial accumulator, so the
+    compiler drops the arithmetic that would update them (exact for the fields kept: their
+    updates read no dropped field).
+    """
+    if fields is None:
+        return new
+
+    def err(name):
+        a, b = getattr(new, name), getattr(old, name)
+        return a._replace(**{f: getattr(b, f) for f in ErrAcc._fields if f"{name}.{f}" not in fields})
+
+    top = {f: getattr(old, f) for f in Acc._fields if f not in ("n", "task", "joint") and f not in fields}
+    return new._replace(task=err("task"), joint=err("joint"), **top)
+
 
 def label(name: str) -> str:
     """An axis label for metric ``name``: its long name and units, e.g. ``settling time [s]``."""
@@ -226,8 +326,11 @@ def _sum4(x: Array) -> Array:
     return (x[0, 0] + x[0, 1]) + (x[1, 0] + x[1, 1])
 
 
-def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
-    """Fold the diagnostics of one sample (time ``t``) into the accumulator."""
+def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands, fields: frozenset[str] | None = None) -> Acc:
+    """Fold the diagnostics of one sample (time ``t``) into the accumulator.
+
+    ``fields``: the accumulator fields to update (:func:`accumulated`), ``None`` for all.
+    """
     n = acc.n
     task = _err_update(acc.task, *_norm_and_abs(d.eps[0] * 1e3), n, t, dt, bands.task_abs_mm, bands.rel, bands.smooth_mm)
     joint = _err_update(acc.joint, *_norm_and_abs(d.e[0]), n, t, dt, bands.joint_abs_rad, bands.rel, bands.smooth_rad)
@@ -238,7 +341,8 @@ def update(acc: Acc, d: Diagnostics, t, dt, bands: Bands) -> Acc:
     diff = d.tau - acc.tau_prev
     dtau = jnp.where(n > 0, _sum4(jnp.abs(diff)), zero)
     dtau_s = jnp.where(n > 0, _sum4(jnp.sqrt(diff**2 + bands.tv_eps**2) - bands.tv_eps), zero)
-    return _fold(acc, task, joint, late, obs, kin, _sum4(d.tau**2) * dt, dtau, dtau_s, jnp.max(jnp.abs(d.tau)), d.tau)
+    new = _fold(acc, task, joint, late, obs, kin, _sum4(d.tau**2) * dt, dtau, dtau_s, jnp.max(jnp.abs(d.tau)), d.tau)
+    return keep_fields(new, acc, fields)
 
 
 def _fold(acc: Acc, task, joint, late, obs, kin, effort, dtau, dtau_s, peak, tau) -> Acc:
@@ -276,7 +380,7 @@ def _norm_and_abs_c(v: Vec2, dtype):
     return jnp.sqrt(v.dot(v) + jnp.finfo(dtype).tiny), v.map(jnp.abs)
 
 
-def update_c(acc: Acc, d, t, dt, bands: Bands) -> Acc:
+def update_c(acc: Acc, d, t, dt, bands: Bands, fields: frozenset[str] | None = None) -> Acc:
     """:func:`update` for the component-form diagnostics (:class:`~smojax.engine.components.CDiag`)."""
     n = acc.n
     dtype = d.tau[0].x.dtype
@@ -295,7 +399,7 @@ def update_c(acc: Acc, d, t, dt, bands: Bands) -> Acc:
     tau = d.tau
     sq = (tau[0].x ** 2 + tau[0].y ** 2) + (tau[1].x ** 2 + tau[1].y ** 2)
     peak = jnp.maximum(jnp.maximum(jnp.abs(tau[0].x), jnp.abs(tau[0].y)), jnp.maximum(jnp.abs(tau[1].x), jnp.abs(tau[1].y)))
-    return _fold(acc, task, joint, late, obs, kin, sq * dt, dtau, dtau_s, peak, tau)
+    return keep_fields(_fold(acc, task, joint, late, obs, kin, sq * dt, dtau, dtau_s, peak, tau), acc, fields)
 
 
 def _err_final(a: ErrAcc, n, dt):
@@ -308,8 +412,18 @@ def _err_final(a: ErrAcc, n, dt):
     return a.total / nf, a.comp / nf, ss, ss_comp, t_settle
 
 
-def finalize(acc: Acc, dt, primary: str) -> Metrics:
-    """Metrics from the accumulator; ``primary`` is ``"task"`` or ``"joint"``."""
+def finalize(acc: Acc, dt, primary: str, metrics: tuple[str, ...] | None = None) -> Metrics:
+    """Metrics from the accumulator; ``primary`` is ``"task"`` or ``"joint"``.
+
+    ``metrics``: the selection the run accumulated (``SimConfig.metrics``); the others are NaN.
+    """
+    m = _finalize(acc, dt, primary)
+    if metrics is None:
+        return m
+    return m._replace(**{k: jnp.full_like(getattr(m, k), jnp.nan) for k in METRICS if k not in metrics})
+
+
+def _finalize(acc: Acc, dt, primary: str) -> Metrics:
     n = acc.n
     td, tcomp, tss, tss_comp, tt = _err_final(acc.task, n, dt)
     jd, _, jss, _, jt = _err_final(acc.joint, n, dt)

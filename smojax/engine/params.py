@@ -19,7 +19,7 @@ from smojax._types import DTYPES, Array
 from smojax._rules import FREE, leaf_rules
 from smojax.controllers import get_controller, registered
 from smojax.engine.codegen import CODEGENS
-from smojax.engine.metrics import Bands, default_bands
+from smojax.engine.metrics import Bands, accumulated, check_selection, default_bands
 from smojax.physics.channel import Impairments, no_impairments
 from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS
 from smojax.physics.observers import KinObsGains, SMOGains, default_kobs_gains, paper_smo_gains
@@ -174,6 +174,10 @@ class SimConfig:
         device two settings or more; the component form also differs between one setting
         and a batch). ``"xla"``: XLA's default code generation, whose last bits change with
         the batch size; the component form in float32 runs 1.3-1.7x faster with it.
+      metrics: the metrics to accumulate (names of :data:`smojax.METRICS`, in any order), or
+        ``None`` (default) for all. The others come back NaN, and the arithmetic that only
+        they need is left out of the step (a sweep accumulates its ``[metrics] keep``); the
+        metrics selected are bit for bit those of a run with all.
     """
 
     controller: str = "smobc_task"
@@ -194,6 +198,7 @@ class SimConfig:
     saturation: bool = True
     engine: str = "reference"
     codegen: str = "reproducible"
+    metrics: tuple[str, ...] | None = None
 
     def __post_init__(self):
         def bad(field, value, allowed):
@@ -242,6 +247,7 @@ class SimConfig:
             bad("max_delay", self.max_delay, "a finite number >= 0 [s]")
         if self.max_delay > 0 and not self.channel:
             bad("max_delay", self.max_delay, "0 unless channel = true")
+        object.__setattr__(self, "metrics", check_selection(self.metrics))
 
     def decimated(self, points: int = 2000) -> "SimConfig":
         """This configuration saving about ``points`` trajectory samples (``save_every``
@@ -269,6 +275,11 @@ class SimConfig:
     def space(self) -> str:
         """``"joint"`` or ``"task"``: the space the controller regulates."""
         return self.ctrl.space_of(self.variant)
+
+    @property
+    def accumulated(self) -> frozenset[str] | None:
+        """The metric accumulator's fields the step updates (``None``: all; :attr:`metrics`)."""
+        return accumulated(self.metrics, self.space)
 
     @property
     def uses_observer(self) -> bool:

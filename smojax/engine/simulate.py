@@ -151,7 +151,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
         t = jnp.arange(cfg.n_steps // k, dtype=dtype) * (k * cfg.dt)
         traj = Trajectory(t, xs, ds)
     x, acc, status, t_fail = eng.unpack(carry, cfg)
-    return SimResult(finalize(acc, cfg.dt, cfg.space), status, t_fail, x, traj)
+    return SimResult(finalize(acc, cfg.dt, cfg.space, cfg.metrics), status, t_fail, x, traj)
 
 
 @functools.lru_cache(maxsize=64)
@@ -227,7 +227,7 @@ def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20)
 
     def finish(carry):
         x, acc, status, t_fail = eng.unpack(carry, config)
-        return SimResult(finalize(acc, config.dt, config.space), status, t_fail, x, None)
+        return SimResult(finalize(acc, config.dt, config.space, config.metrics), status, t_fail, x, None)
 
     fns = (start, advance, finish)
     if batched:

@@ -196,6 +196,7 @@ def make_step(p: Params, cfg: SimConfig):
     dt = cfg.dt
 
     linked = cfg.channel or cfg.sensors
+    fields = cfg.accumulated
 
     def step(carry, _):
         n, x, acc, status, t_fail, ch = carry
@@ -211,7 +212,7 @@ def make_step(p: Params, cfg: SimConfig):
         t_fail = jnp.where(fail_now, t + dt, t_fail)
         keep = ok_before & ~fail_now
         x_out = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), x_new, x)
-        acc_new = metrics_update(acc, diag, t, dt, p.bands)
+        acc_new = metrics_update(acc, diag, t, dt, p.bands, fields)
         acc_out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_before & finite, a, b), acc_new, acc)
         if cfg.channel:
             ch_new = chan.push(ch, n, diag.link, cfg.n_slots)

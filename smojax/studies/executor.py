@@ -9,6 +9,7 @@ hosts split one sweep (join them with ``smojax merge``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -66,13 +67,16 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     Args:
       config: run with this :class:`~smojax.engine.params.SimConfig` instead of the
         combination's (the step-size check reruns settings at a refined step this way).
-      keep: the metrics to return (default: the file's ``[metrics] keep``).
+      keep: the metrics to return (default: the file's ``[metrics] keep``); only these are
+        accumulated (``SimConfig.metrics``).
       on_progress: called with the settings' worth of simulated time done after each time
         segment (the run is then cut into segments, with the same results); a run with
         trajectories runs in one piece.
     """
     n = len(rows)
-    cfg = config or config_for(sw, combo)
+    keep = tuple(keep or sw.spec.keep)
+    # only the metrics returned are accumulated (the same values, less work per step)
+    cfg = dataclasses.replace(config or config_for(sw, combo), metrics=keep)
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
     parts = _per_device(build_batch(sw, padded), np.dtype(cfg.dtype))
     if on_progress is not None and cfg.save_every is None:
@@ -89,7 +93,7 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
             jax.block_until_ready(outs)
             on_progress(float(n))
     res = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
-    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in (keep or sw.spec.keep)}
+    out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in keep}
     out["status"] = np.asarray(res.status)[:n].astype(np.int32)
     out["t_fail"] = np.asarray(res.t_fail)[:n]
     out["rows"] = rows
