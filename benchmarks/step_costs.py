@@ -22,10 +22,12 @@ first variant):
   1024 under ``codegen = "xla"`` (the batch dependence the reproducible default removes);
 * ``metrics``: all metrics against ``SimConfig.metrics`` set to ``sweep_10k``'s ``[metrics] keep``
   and to the settling time alone, on sweep_10k's step (S1) and the joint workload, both step forms;
+* ``devices``: one program per host device (one compilation each) against the batch sharded over
+  all host devices in one ``shard_map`` program (one compilation): first call, bits, rates;
 * ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
   devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
 
-Every part but ``segments`` runs on one host device (unless ``XLA_FLAGS`` says otherwise).
+Every part but ``segments`` and ``devices`` runs on one host device (unless ``XLA_FLAGS`` says otherwise).
 """
 
 from __future__ import annotations
@@ -227,8 +229,51 @@ def part_metrics(rounds):
                 _print(f"metrics, {engine}, {work}, float64 B={b}", _race(fns, (bp,), b * n, rounds))
 
 
+def part_devices(rounds):
+    """One program per host device (a ``jit`` program compiled for each device, the sweep
+    executor's layout until it moved to one program) against the batch sharded over all of them
+    in one ``shard_map`` program (``smojax.compile(..., devices=...)``, compiled once): the first
+    call's time (compilation included), whether the bits agree, and the rates."""
+    devs = tuple(jax.devices())
+
+    def per_device(tree):
+        per = jax.tree_util.tree_leaves(tree)[0].shape[0] // len(devs)
+        return [jax.device_put(jax.tree_util.tree_map(lambda x, i=i: x[i * per:(i + 1) * per], tree), d)
+                for i, d in enumerate(devs)]
+    for engine in ("components", "reference"):
+        for b in (64, 256, 1024, 5000):
+            n = int(min(3000, max(200, 4e6 // b)))
+            p, cfg = scenario("s1", horizon=n * 2e-3, dt=2e-3, engine=engine, plant_errors=False, saturation=False)
+            bp = broadcast_params(p, b)
+            q0 = np.asarray(bp.init.q0).copy()
+            q0[:, 0, 0] += np.arange(b) * 1e-4  # every setting different
+            bp = bp._replace(init=bp.init._replace(q0=q0))
+            sim._cached.cache_clear()
+            f, g = sim.compile(cfg, True), sim.compile(cfg, True, devs)
+            parts, whole = per_device(bp), sim.shard(bp, devs)
+            runs = {"per-device programs": lambda: [f(x) for x in parts], "one shard_map program": lambda: g(whole)}
+            first = {}
+            for k, r in runs.items():
+                t0 = time.perf_counter()
+                out = jax.block_until_ready(r())
+                first[k] = time.perf_counter() - t0
+                if k.startswith("per"):
+                    ref = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(v) for v in a]), *out)
+                else:
+                    same = all(np.asarray(u).tobytes() == np.asarray(v).tobytes()
+                               for u, v in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)))
+            best = {k: 0.0 for k in runs}
+            for _ in range(rounds):
+                for k, r in runs.items():
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(r())
+                    best[k] = max(best[k], b * n / (time.perf_counter() - t0))
+            _print(f"devices {len(devs)}, {engine}, S1, float64 B={b} (first calls "
+                   + ", ".join(f"{v:.2f} s" for v in first.values()) + f"; bits {'equal' if same else 'DIFFER'})", best)
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "options": part_options, "rates": part_rates,
-         "bits": part_bits, "segments": part_segments, "metrics": part_metrics}
+         "bits": part_bits, "segments": part_segments, "metrics": part_metrics, "devices": part_devices}
 
 
 def main():
@@ -238,7 +283,7 @@ def main():
     args = ap.parse_args()
     if args.rounds < 1:
         ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")
-    if "segments" in args.part:
+    if {"segments", "devices"} & set(args.part):
         use_host_devices()  # the sweep executor's devices; the other parts run on one device
     print(f"devices: {len(jax.devices())} x {jax.devices()[0].platform}, cores: {os.cpu_count()}")
     for name in args.part:

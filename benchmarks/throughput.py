@@ -9,10 +9,11 @@ default uncertainty) at each integrator's working step: ``dt = 1 ms`` for the
 semi-implicit scheme, ``0.1 ms`` for Euler and RK4 (their measured stability limit is
 0.2 ms, docs/integrators.md). Compared, in one process:
 
-* ``smojax``: ``simulate_batch`` (one ``jit(vmap(scan))``, metrics and status included),
+* ``smojax``: the batched run (one ``jit(vmap(scan))``, metrics and status included),
   at B = 1, 64, 1024, 8192, float32 and float64, each integrator, with the default engine
   (the step in pair arrays) and with ``engine="components"`` (the step in component form),
-  each on one host device and, the batch cut over them as the sweep executor does it, on all;
+  each on one host device and, the batch sharded over them in one program as the sweep
+  executor runs it, on all;
 * ``numpy``: the same step written out by hand and vectorised over the batch
   (``benchmarks/_reference.py``; no metrics);
 * ``numba``: that code compiled with ``numba.njit(parallel=True)``, when numba is installed
@@ -48,8 +49,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
-from smojax import broadcast_params, scenario, simulate, simulate_batch  # noqa: E402
-from smojax.engine.simulate import _ENGINES  # noqa: E402
+from smojax import broadcast_params, scenario, simulate  # noqa: E402
+from smojax.engine.simulate import _ENGINES, shard  # noqa: E402
+from smojax.engine.simulate import compile as sim_compile  # noqa: E402
 
 
 def _peak_mb() -> float:
@@ -79,16 +81,6 @@ def check_reference():
     return out
 
 
-def _per_device(tree):
-    """``tree`` cut along its batch axis into one equal part per device, each placed on its
-    device: the sweep executor's layout (``smojax.studies.executor``), every device running the
-    same single-device program, dispatched asynchronously."""
-    devices = jax.devices()
-    per = jax.tree_util.tree_leaves(tree)[0].shape[0] // len(devices)
-    return [jax.device_put(jax.tree_util.tree_map(lambda x, i=i: x[i * per:(i + 1) * per], tree), d)
-            for i, d in enumerate(devices)]
-
-
 CODEGEN = "reproducible"  # SimConfig.codegen of every smojax row (--codegen)
 
 
@@ -98,8 +90,12 @@ def bench_smojax(batch, dtype, integrator, quick, all_devices=False, engine="ref
     p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype,
                       plant_errors=False, saturation=False, engine=engine, codegen=CODEGEN)
     bp = broadcast_params(p, batch)
-    parts = _per_device(bp) if all_devices else [jax.device_put(bp, jax.devices()[0])]
-    run = lambda: jax.block_until_ready([simulate_batch(b, cfg) for b in parts])  # noqa: E731
+    # all devices: the sweep executor's layout, the batch sharded over every host device in one
+    # program (smojax.compile(..., devices=...)), each device running the single-device arithmetic
+    devices = tuple(jax.devices()) if all_devices and len(jax.devices()) > 1 else None
+    f = sim_compile(cfg, True, devices)
+    x = shard(bp, devices or (jax.devices()[0],))
+    run = lambda: jax.block_until_ready(f(x))  # noqa: E731
     t0 = time.perf_counter()
     run()
     compile_s = time.perf_counter() - t0

@@ -9,7 +9,7 @@ The public API, in the order of the data flow::
 Controllers are plug-ins: :func:`register_controller` with a :class:`Controller`
 record makes a user's law usable by name in ``SimConfig``, sweep, tuning and
 robustness files (docs/extending.md); a :class:`ComponentLaw` adds the law in the
-component form the default engine runs (:class:`Vec2`, :class:`Mat2`, :class:`Side`).
+component form that ``engine = "components"`` runs (:class:`Vec2`, :class:`Mat2`, :class:`Side`).
 
 Importing smojax has no side effects beyond registering the built-in controllers; in
 particular it does not enable float64 (the CLI and the tests do, and library calls

@@ -92,3 +92,59 @@ def test_the_same_sweep_twice_compiles_once(tmp_path):
     off = tmp_path / "off"
     _run(tmp_path, "third", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off)))
     assert not off.exists() or not _cache_files(off)
+
+
+_SHARDED = r"""
+import sys
+import jax
+import smojax
+assert smojax.use_host_devices(3) == 3
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+from smojax import broadcast_params, scenario, simulate_batch
+from smojax.engine.simulate import compile as compile_run, compile_segmented, shard
+
+for scen, engine, ctrl in (("s1", "reference", "smobc_task"), ("s1", "components", "smobc_task"),
+                           ("joint", "reference", "afc")):  # AFC: a division XLA once rewrote per device count
+    p, cfg = scenario(scen, horizon=0.1, engine=engine, controller=ctrl)
+    bp = broadcast_params(p, 5)
+    q0 = np.asarray(bp.init.q0).copy()
+    q0[:, 0, 0] += np.arange(5) * 1e-3
+    bp = bp._replace(init=bp.init._replace(q0=q0))
+    one = simulate_batch(bp, cfg)
+    three = simulate_batch(bp, cfg, devices="all")  # 5 settings padded to 2 per device
+    assert len(jax.tree_util.tree_leaves(three)[0]) == 5
+    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(three)):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), engine
+    if engine == "reference":
+        continue  # the segmented run over the devices: in one step form
+    six = broadcast_params(p, 6)
+    devs = tuple(jax.devices())
+    x = shard(six, devs)
+    assert len(x.init.q0.sharding.device_set) == 3
+    seg = compile_segmented(cfg, True, devices=devs)
+    c = seg.start(x)
+    for _ in range(seg.n_segments):
+        c = seg.advance(x, c)
+    whole, parts = compile_run(cfg, True, devs)(x), seg.finish(c)
+    for a, b in zip(jax.tree_util.tree_leaves(whole.metrics), jax.tree_util.tree_leaves(parts.metrics)):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), engine
+print("ok")
+"""
+
+
+def test_a_batch_sharded_over_host_devices_equals_one_device():
+    """``simulate_batch(..., devices="all")`` (one program over three host devices, padded) gives the
+    one-device results bit for bit in both step forms and for AFC, and the segmented run on them the
+    whole run's."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    r = subprocess.run([sys.executable, "-c", _SHARDED], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-3000:]
+
+
+def test_devices_need_a_batched_program():
+    p, cfg = smojax.scenario("joint", horizon=0.01)
+    with pytest.raises(ValueError, match="devices needs batched=True"):
+        smojax.compile(cfg, False, devices=(None, None))
+    with pytest.raises(ValueError, match="devices: got an empty sequence"):
+        smojax.simulate_batch(smojax.broadcast_params(p, 2), cfg, devices=())

@@ -73,8 +73,12 @@ def basis(q: Array, width) -> Array:
 
 def _basis(q1, q2, width) -> Array:
     c = jnp.asarray(_CENTERS, jnp.result_type(q1))  # exact: float32 values widened
-    g1 = jnp.exp(-0.5 * ((q1 - c) / width) ** 2)
-    g2 = jnp.exp(-0.5 * ((q2 - c) / width) ** 2)
+    # times the reciprocal, written out: XLA rewrites a division by a broadcast width into this
+    # product, but under shard_map (several devices) it left one of the two divisions as it was
+    # (a last-bit difference between device counts)
+    inv = 1.0 / width
+    g1 = jnp.exp(-0.5 * ((q1 - c) * inv) ** 2)
+    g2 = jnp.exp(-0.5 * ((q2 - c) * inv) ** 2)
     w = (g1[:, None] * g2[None, :]).reshape(-1)
     return w / ordered_sum(w)
 

@@ -154,25 +154,74 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
     return SimResult(finalize(acc, cfg.dt, cfg.space, cfg.metrics), status, t_fail, x, traj)
 
 
+BATCH_AXIS = "settings"  # the mesh axis a batch is sharded along (:func:`shard`)
+
+
+def _over_devices(fn: Callable, devices: tuple | None) -> Callable:
+    """``fn`` (batched) run on every device of ``devices`` on its slice of the batch axis.
+
+    ``shard_map`` compiles one program whose every device runs ``fn`` on its own slice,
+    the single-device arithmetic (bit for bit, with ``codegen = "reproducible"``), compiled
+    once for all devices where one program per device would be compiled once per device.
+    """
+    if devices is None or len(devices) < 2:
+        return fn
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh, spec = Mesh(list(devices), (BATCH_AXIS,)), PartitionSpec(BATCH_AXIS)
+    try:
+        from jax import shard_map
+
+        return shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+    except (ImportError, TypeError):  # an older JAX: the experimental module and its argument name
+        from jax.experimental.shard_map import shard_map
+
+        return shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_rep=False)
+
+
+def shard(batch, devices: tuple):
+    """``batch`` (leading axis: settings, a multiple of ``len(devices)``) placed on ``devices``,
+    one equal slice each: the input of a program from ``compile(..., devices=devices)``.
+
+    Raises:
+      ValueError: if the batch does not divide evenly over the devices.
+    """
+    size = jax.tree_util.tree_leaves(batch)[0].shape[0]
+    if size % len(devices):
+        raise ValueError(f"shard: a batch of {size} settings does not divide over {len(devices)} devices")
+    if len(devices) < 2:
+        return jax.device_put(batch, devices[0])
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    return jax.device_put(batch, NamedSharding(Mesh(list(devices), (BATCH_AXIS,)), PartitionSpec(BATCH_AXIS)))
+
+
 @functools.lru_cache(maxsize=64)
-def _cached(cfg: SimConfig, batched: bool):
+def _cached(cfg: SimConfig, batched: bool, devices: tuple | None = None):
     fn = functools.partial(run, cfg=cfg)
     if batched:
-        fn = jax.vmap(fn)
+        fn = _over_devices(jax.vmap(fn), devices)
     return codegen.jit(fn, cfg.codegen)
 
 
-def compile(config: SimConfig, batched: bool = False) -> Callable[[Params], SimResult]:
+def compile(config: SimConfig, batched: bool = False, devices: tuple | None = None) -> Callable[[Params], SimResult]:
     """The jitted run of ``config``: ``f(params) -> SimResult`` (``vmap``-ped once when ``batched``).
 
     Cached per static configuration, so asking twice (or calling the result with new
     parameter values of the same shapes) does not recompile.
 
+    Args:
+      devices: with ``batched``, run the batch over these devices (two or more), each on
+        its slice, in one program compiled once; its input comes from :func:`shard`. The
+        results equal those on one device bit for bit.
+
     Raises:
       ValueError: if ``config.dtype`` is float64 and JAX x64 is off.
     """
     resolve_dtype(config.dtype)
-    return _cached(config, bool(batched))
+    if devices is not None and not batched:
+        raise ValueError("compile: devices needs batched=True")
+    return _cached(config, bool(batched), tuple(devices) if devices is not None else None)
 
 
 class Segmented(NamedTuple):
@@ -201,8 +250,11 @@ def segment_steps(n_steps: int, target: int = 20) -> int:
 
 
 @functools.lru_cache(maxsize=64)
-def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20) -> Segmented:
+def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20,
+                      devices: tuple | None = None) -> Segmented:
     """The run of ``config`` as jitted segments (no trajectories: ``save_every`` must be ``None``).
+
+    ``devices``: with ``batched``, every segment runs over these devices as :func:`compile` does.
 
     Raises:
       ValueError: with ``save_every`` set, or float64 without x64.
@@ -231,7 +283,9 @@ def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20)
 
     fns = (start, advance, finish)
     if batched:
-        fns = tuple(jax.vmap(f) for f in fns)
+        fns = tuple(_over_devices(jax.vmap(f), devices) for f in fns)
+    elif devices is not None:
+        raise ValueError("compile_segmented: devices needs batched=True")
     return Segmented(*(codegen.jit(f, config.codegen) for f in fns), config.n_steps // seg, seg)
 
 
@@ -261,12 +315,30 @@ def simulate(params: Params, config: SimConfig = SimConfig()) -> SimResult:
     return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
-def simulate_batch(params: Params, config: SimConfig = SimConfig()) -> SimResult:
+def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None) -> SimResult:
     """Simulate a batch: every leaf of ``params`` carries a leading batch axis B.
 
     One ``jit(vmap(scan))``; a failing setting never affects the others.
+
+    Args:
+      devices: ``None`` (the default device), ``"all"`` (every device of the default backend:
+        one per core after :func:`smojax.use_host_devices`) or a sequence of devices. The
+        batch is padded with copies of its last setting to :data:`SINGLE_AS_BATCH` or more
+        settings per device, run over them in one program (:func:`compile`), and the padding
+        dropped: the results equal one device's bit for bit.
     """
-    return compile(config, True)(params)
+    if devices is None:
+        return compile(config, True)(params)
+    devices = tuple(jax.devices()) if isinstance(devices, str) and devices == "all" else tuple(devices)
+    if not devices:
+        raise ValueError("simulate_batch: devices: got an empty sequence; allowed: None, 'all' or devices")
+    size = jax.tree_util.tree_leaves(params)[0].shape[0]
+    per = max(SINGLE_AS_BATCH, -(-size // len(devices)))
+    pad = per * len(devices) - size
+    if pad:
+        params = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), params)
+    out = compile(config, True, devices if len(devices) > 1 else None)(shard(params, devices))
+    return jax.tree_util.tree_map(lambda x: x[:size], out) if pad else out
 
 
 def broadcast_params(params: Params, batch: int) -> Params:

@@ -22,7 +22,7 @@ import numpy as np
 
 from smojax.engine.params import Params
 from smojax.engine.simulate import compile as compile_run
-from smojax.engine.simulate import SINGLE_AS_BATCH, compile_segmented
+from smojax.engine.simulate import SINGLE_AS_BATCH, compile_segmented, shard
 from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_json_atomic, write_npz_atomic
 from smojax.studies.files import ConfigError
 from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
@@ -43,20 +43,18 @@ def device_chunk_size(size: int, n_devices: int) -> int:
     return int(per * n_devices)
 
 
-def _per_device(batch: Params, dtype) -> list:
-    """``batch`` cut into one equal part per local device, each placed on its device.
+def _on_devices(batch: Params, dtype) -> tuple[Params, tuple]:
+    """``batch`` (host arrays, floats in ``dtype``) sharded along its setting axis over the local
+    devices, one equal slice each, and those devices.
 
-    Every device then runs the same single-device program as a one-device run would, so a
-    setting's results do not depend on the device count (SPMD partitioning of one program
-    can reorder arithmetic and change last bits).
+    The program that runs it (``compile(..., devices=...)``) runs on every device the
+    single-device program on its slice, so a setting's results do not depend on the device
+    count; it is compiled once, not once per device.
     """
-    devices = jax.devices()
+    devices = tuple(jax.devices())
     batch = jax.tree_util.tree_map(
         lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else np.asarray(x), batch)
-    size = jax.tree_util.tree_leaves(batch)[0].shape[0]
-    per = size // len(devices)
-    return [jax.device_put(jax.tree_util.tree_map(lambda x, i=i: x[i * per:(i + 1) * per], batch), d)
-            for i, d in enumerate(devices)]
+    return shard(batch, devices), (devices if len(devices) > 1 else None)
 
 
 def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, config=None,
@@ -78,21 +76,20 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     # only the metrics returned are accumulated (the same values, less work per step)
     cfg = dataclasses.replace(config or config_for(sw, combo), metrics=keep)
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
-    parts = _per_device(build_batch(sw, padded), np.dtype(cfg.dtype))
+    batch, devices = _on_devices(build_batch(sw, padded), np.dtype(cfg.dtype))
     if on_progress is not None and cfg.save_every is None:
-        seg = compile_segmented(cfg, batched=True)
-        carries = [seg.start(b) for b in parts]
+        seg = compile_segmented(cfg, batched=True, devices=devices)
+        carry = seg.start(batch)
         for _ in range(seg.n_segments):
-            carries = jax.block_until_ready([seg.advance(b, c) for b, c in zip(parts, carries)])
+            carry = jax.block_until_ready(seg.advance(batch, carry))
             on_progress(n / seg.n_segments)
-        outs = [seg.finish(c) for c in carries]
+        res = seg.finish(carry)
     else:
-        f = compile_run(cfg, batched=True)
-        outs = [f(b) for b in parts]  # dispatched asynchronously: the devices run at once
+        res = compile_run(cfg, batched=True, devices=devices)(batch)
         if on_progress is not None:
-            jax.block_until_ready(outs)
+            jax.block_until_ready(res)
             on_progress(float(n))
-    res = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
+    res = jax.tree_util.tree_map(np.asarray, res)
     out = {f"metric.{k}": np.asarray(getattr(res.metrics, k))[:n] for k in keep}
     out["status"] = np.asarray(res.status)[:n].astype(np.int32)
     out["t_fail"] = np.asarray(res.t_fail)[:n]
