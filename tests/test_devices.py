@@ -148,3 +148,5 @@ def test_devices_need_a_batched_program():
         smojax.compile(cfg, False, devices=(None, None))
     with pytest.raises(ValueError, match="devices: got an empty sequence"):
         smojax.simulate_batch(smojax.broadcast_params(p, 2), cfg, devices=())
+    with pytest.raises(ValueError, match="devices: got 'gpu'; allowed: None, 'all'"):
+        smojax.simulate_batch(smojax.broadcast_params(p, 2), cfg, devices="gpu")

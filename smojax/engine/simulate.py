@@ -329,7 +329,9 @@ def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None
     """
     if devices is None:
         return compile(config, True)(params)
-    devices = tuple(jax.devices()) if isinstance(devices, str) and devices == "all" else tuple(devices)
+    if isinstance(devices, str) and devices != "all":
+        raise ValueError(f"simulate_batch: devices: got {devices!r}; allowed: None, 'all' or a sequence of devices")
+    devices = tuple(jax.devices()) if isinstance(devices, str) else tuple(devices)
     if not devices:
         raise ValueError("simulate_batch: devices: got an empty sequence; allowed: None, 'all' or devices")
     size = jax.tree_util.tree_leaves(params)[0].shape[0]
