@@ -187,7 +187,7 @@ def part_segments(rounds):
     def run(segments):
         if segments is None:
             return ex.run_chunk(sw, rows, 5000)
-        ex.compile_segmented = lambda cfg, batched=True: orig(cfg, batched, segments)
+        ex.compile_segmented = lambda cfg, batched=True, devices=None: orig(cfg, batched, segments, devices)
         try:
             return ex.run_chunk(sw, rows, 5000, on_progress=lambda _: None)
         finally:

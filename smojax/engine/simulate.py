@@ -157,6 +157,25 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
 BATCH_AXIS = "settings"  # the mesh axis a batch is sharded along (:func:`shard`)
 
 
+def _mesh(devices: tuple):
+    """The one-axis mesh of ``devices`` and the spec that splits the batch axis over it."""
+    from jax.sharding import Mesh, PartitionSpec
+
+    return Mesh(list(devices), (BATCH_AXIS,)), PartitionSpec(BATCH_AXIS)
+
+
+def device_batch_size(size: int, n_devices: int) -> int:
+    """``size`` settings rounded up to a multiple of ``n_devices`` with :data:`SINGLE_AS_BATCH` or
+    more per device (the sweep executor pads its chunks so, and ``simulate_batch`` its batch).
+
+    In the component form XLA compiles a batch of one setting differently from a larger one
+    (its last bits differ), so every device always gets two or more: then, with
+    ``codegen = "reproducible"``, a setting's results do not depend on the batch size or on
+    the number of devices, bit for bit (:mod:`smojax.engine.codegen`).
+    """
+    return int(max(SINGLE_AS_BATCH, -(-size // n_devices)) * n_devices)
+
+
 def _over_devices(fn: Callable, devices: tuple | None) -> Callable:
     """``fn`` (batched) run on every device of ``devices`` on its slice of the batch axis.
 
@@ -166,9 +185,7 @@ def _over_devices(fn: Callable, devices: tuple | None) -> Callable:
     """
     if devices is None or len(devices) < 2:
         return fn
-    from jax.sharding import Mesh, PartitionSpec
-
-    mesh, spec = Mesh(list(devices), (BATCH_AXIS,)), PartitionSpec(BATCH_AXIS)
+    mesh, spec = _mesh(devices)
     try:
         from jax import shard_map
 
@@ -191,9 +208,9 @@ def shard(batch, devices: tuple):
         raise ValueError(f"shard: a batch of {size} settings does not divide over {len(devices)} devices")
     if len(devices) < 2:
         return jax.device_put(batch, devices[0])
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    from jax.sharding import NamedSharding
 
-    return jax.device_put(batch, NamedSharding(Mesh(list(devices), (BATCH_AXIS,)), PartitionSpec(BATCH_AXIS)))
+    return jax.device_put(batch, NamedSharding(*_mesh(devices)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -249,16 +266,20 @@ def segment_steps(n_steps: int, target: int = 20) -> int:
     return best
 
 
-@functools.lru_cache(maxsize=64)
-def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20,
-                      devices: tuple | None = None) -> Segmented:
+def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20, devices=None) -> Segmented:
     """The run of ``config`` as jitted segments (no trajectories: ``save_every`` must be ``None``).
 
     ``devices``: with ``batched``, every segment runs over these devices as :func:`compile` does.
+    Cached per arguments, as :func:`compile` is.
 
     Raises:
       ValueError: with ``save_every`` set, or float64 without x64.
     """
+    return _segmented(config, bool(batched), target, tuple(devices) if devices is not None else None)
+
+
+@functools.lru_cache(maxsize=64)
+def _segmented(config: SimConfig, batched: bool, target: int, devices: tuple | None) -> Segmented:
     resolve_dtype(config.dtype)
     if config.save_every is not None:
         raise ValueError("compile_segmented: needs SimConfig.save_every = None (use compile() for trajectories)")
@@ -335,8 +356,7 @@ def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None
     if not devices:
         raise ValueError("simulate_batch: devices: got an empty sequence; allowed: None, 'all' or devices")
     size = jax.tree_util.tree_leaves(params)[0].shape[0]
-    per = max(SINGLE_AS_BATCH, -(-size // len(devices)))
-    pad = per * len(devices) - size
+    pad = device_batch_size(size, len(devices)) - size
     if pad:
         params = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), params)
     out = compile(config, True, devices if len(devices) > 1 else None)(shard(params, devices))

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
 import warnings
@@ -22,25 +21,14 @@ import numpy as np
 
 from smojax.engine.params import Params
 from smojax.engine.simulate import compile as compile_run
-from smojax.engine.simulate import SINGLE_AS_BATCH, compile_segmented, shard
+from smojax.engine.simulate import compile_segmented, device_batch_size, shard
 from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_json_atomic, write_npz_atomic
 from smojax.studies.files import ConfigError
 from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
 from smojax.studies.store import init_zarr, write_region
 
-MIN_PER_DEVICE = SINGLE_AS_BATCH  # the smallest batch whose bits match any larger batch's
-
-
-def device_chunk_size(size: int, n_devices: int) -> int:
-    """``size`` rounded up to a multiple of ``n_devices`` with at least two settings per device.
-
-    In the component form XLA compiles a batch of one setting differently from a larger one
-    (its last bits differ), so every device always gets two or more: then, with
-    ``codegen = "reproducible"``, a setting's results do not depend on the chunk size or on
-    the number of devices, bit for bit (:mod:`smojax.engine.codegen`).
-    """
-    per = max(MIN_PER_DEVICE, math.ceil(size / n_devices))
-    return int(per * n_devices)
+# each call's batch: the chunk padded to a multiple of the devices, two settings or more each
+device_chunk_size = device_batch_size
 
 
 def _on_devices(batch: Params, dtype) -> tuple[Params, tuple]:
