@@ -71,3 +71,38 @@ def test_an_option_this_xla_does_not_know_falls_back_with_a_warning(monkeypatch)
             assert float(f(1.5)) == 3.0
     finally:
         codegen._cpu_accepts.cache_clear()
+
+
+def _s1_grid(n: int = 24):
+    """``n`` S1 settings differing in the task gains and the dynamics uncertainty (the grid of
+    tests/test_sweep.py's small sweep: k4c x k5 x two rel_H / rel_C samples)."""
+    from smojax.engine.paths import get_leaf, set_leaf
+
+    p, c = smojax.scenario("s1")
+    pb = jax.tree_util.tree_map(np.asarray, broadcast_params(p, n))
+    rng = np.random.default_rng(7)
+    k4c, k5 = np.meshgrid(np.geomspace(0.5, 2.0, 3), [10.0, 20.0, 40.0, 80.0], indexing="ij")
+    reps = -(-n // k4c.size)
+    pb = set_leaf(pb, "task.k4c", np.tile(k4c.ravel(), reps)[:n, None] * np.ones_like(get_leaf(pb, "task.k4c")))
+    pb = set_leaf(pb, "task.k5", np.tile(k5.ravel(), reps)[:n, None] * np.ones_like(get_leaf(pb, "task.k5")))
+    pb = pb._replace(unc=pb.unc._replace(rel_H=rng.uniform(-0.1, 0.1, (n, 1)) * np.ones((n, 2)),
+                                         rel_C=rng.normal(0.0, 0.05, (n, 1)) * np.ones((n, 2))))
+    return pb, dataclasses.replace(c, horizon=0.4)
+
+
+@pytest.mark.parametrize("engine", [
+    "reference",
+    pytest.param("components", marks=pytest.mark.xfail(
+        strict=True, raises=AssertionError, reason="the component form's last bits depend on a setting's place in its batch: LLVM "
+        "contracts a*b + c*d into a fused multiply-add differently in vectorised and remainder loops "
+        "(docs/performance.md, 'A setting's place in its batch')")),
+])
+def test_a_setting_gives_the_same_bits_wherever_it_sits_in_its_batch(engine):
+    pb, c = _s1_grid()
+    fn = smojax.compile(dataclasses.replace(c, engine=engine), batched=True)
+    ref = jax.tree_util.tree_map(np.asarray, fn(pb).metrics)
+    for seed in range(3):
+        perm = np.random.default_rng(seed).permutation(len(pb.init.q0))
+        got = jax.tree_util.tree_map(np.asarray, fn(jax.tree_util.tree_map(lambda x: x[perm], pb)).metrics)
+        for k in ref._fields:
+            np.testing.assert_array_equal(getattr(got, k), getattr(ref, k)[perm], err_msg=f"{engine}: {k}, permutation {seed}")
