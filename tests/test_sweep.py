@@ -259,3 +259,44 @@ def test_region_map_marks_non_ok_settings(tmp_path):
     assert crosses and len(crosses[0].get_xdata()) == n_bad_cells
     info = METRICS["eps_d_mm"]  # labels come from the metric's declared name and units
     assert fig.axes[1].get_ylabel().startswith(f"{info.long_name} [{info.units}]") and "settling" not in ax.get_title()
+
+
+@pytest.mark.parametrize("progress", [False, True])
+def test_a_sweep_compiles_each_program_once(tmp_path, progress):
+    """The first chunk's programs are compiled ahead, while the results store is written in
+    another thread; the chunks' own calls then find them compiled."""
+    import logging
+
+    import jax
+
+    horizon = "0.013" if progress else "0.017"  # programs no other test has compiled in this process
+    sw = plan.load(_write(tmp_path, SMALL.replace("horizon = 0.2", f"horizon = {horizon}")))
+    seen = []
+
+    class Compiles(logging.Handler):
+        def emit(self, record):
+            msg = record.getMessage()
+            if msg.startswith("Finished XLA compilation of jit("):
+                seen.append(msg[len("Finished XLA compilation of jit("):].split(")")[0])
+
+    handler = Compiles()
+    logging.getLogger("jax").addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            man = executor.run_sweep(sw, str(tmp_path / "o"), chunk_size=6, progress=progress)
+    finally:
+        logging.getLogger("jax").removeHandler(handler)
+    assert not man["missing"] and os.path.isdir(tmp_path / "o" / "results.zarr")
+    programs = sorted(s for s in seen if s in ("run", "start", "advance", "finish"))
+    assert programs == (["advance", "finish", "start"] if progress else ["run"]), seen
+
+
+def test_a_failure_writing_the_results_store_is_raised(tmp_path, monkeypatch):
+    def broken(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(executor, "init_zarr", broken)
+    sw = plan.load(_write(tmp_path, SMALL))
+    with pytest.raises(OSError, match="disk full"):
+        executor.run_sweep(sw, str(tmp_path / "o"), chunk_size=12, progress=False)
+    assert not os.listdir(tmp_path / "o" / "chunks")  # no chunk is marked done
