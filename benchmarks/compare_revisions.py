@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/compare_revisions.py BEFORE [AFTER] [--rounds R] [--engine E] [--json FILE]
+    python benchmarks/compare_revisions.py BEFORE [AFTER] --sweep FILE [--progress] [--rounds R]
 
 ``BEFORE`` and ``AFTER`` are git revisions of this repository (``AFTER`` defaults to the working
 tree). Each is checked out into a temporary worktree; then, ``R`` times (default 4), one
@@ -11,6 +12,11 @@ semi-implicit, dt = 1 ms, one host device) at B = 64, 1024 and 8192 in float64 a
 the two revisions alternating so that the machine's drift falls on both. Printed: each
 round's ratio after / before per row, and their median. On a shared machine a single pair can
 be off by 30 % or more; read the medians, and the spread.
+
+With ``--sweep FILE`` each process runs a whole sweep instead, ``smojax sweep FILE --out DIR
+--no-plot --no-compile-cache`` (with ``--quiet`` unless ``--progress``), on the host devices
+the CLI picks; printed: the wall times, their ratio before / after, and whether the two
+revisions' ``results.nc`` agree bit for bit in every variable.
 """
 
 from __future__ import annotations
@@ -57,6 +63,50 @@ def _rates(src: str, engine: str) -> dict:
     return json.loads(line[len("RESULT "):])
 
 
+_SAME = r"""
+import sys
+import numpy as np, xarray as xr
+a, b = (xr.open_dataset(f) for f in sys.argv[1:3])
+diff = [v for v in a.data_vars if not np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f")]
+print(f"{len(a.data_vars)} variables, bit for bit the same" if not diff else "differ: " + ", ".join(diff))
+"""
+
+
+def _sweep_wall(src: str, file: str, out: str, progress: bool) -> float:
+    """Wall seconds of ``smojax sweep FILE`` run from the tree ``src`` into ``out``."""
+    import shutil
+    import time
+
+    shutil.rmtree(out, ignore_errors=True)
+    env = dict(os.environ, PYTHONPATH=src)
+    env.pop("XLA_FLAGS", None)  # the CLI's own choice of host devices
+    cmd = [sys.executable, "-m", "smojax.cli", "sweep", file, "--out", out, "--no-plot", "--no-compile-cache"]
+    t0 = time.perf_counter()
+    subprocess.run(cmd + ([] if progress else ["--quiet"]), env=env, cwd=src, check=True, timeout=3600,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def _compare_sweeps(before: str, after: str, args, tmp: str) -> None:
+    file = os.path.abspath(args.sweep)
+    walls = {"before": [], "after": []}
+    outs = {k: os.path.join(tmp, f"out_{k}") for k in walls}
+    for r in range(args.rounds):
+        for k, src in (("before", before), ("after", after)):
+            walls[k].append(_sweep_wall(src, file, outs[k], args.progress))
+        print(f"round {r + 1}: before {walls['before'][-1]:.1f} s, after {walls['after'][-1]:.1f} s, "
+              f"before / after {walls['before'][-1] / walls['after'][-1]:.2f}", flush=True)
+    same = subprocess.run([sys.executable, "-c", _SAME] + [os.path.join(outs[k], "results.nc") for k in walls],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    ratios = [b / a for b, a in zip(walls["before"], walls["after"])]
+    print(f"\n{os.path.relpath(file)}: before / after {statistics.median(ratios):.2f} at the median ("
+          + ", ".join(f"{x:.2f}" for x in ratios) + f"); results: {same}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"before": args.before, "after": args.after, "sweep": args.sweep, "progress": args.progress,
+                       "wall_s": walls, "same": same}, f, indent=1)
+
+
 def _worktree(rev: str, tmp: str) -> str:
     path = os.path.join(tmp, rev.replace("/", "_"))
     subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", "--quiet", path, rev], check=True)
@@ -70,7 +120,11 @@ def main():
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--engine", default="components", choices=["reference", "components"])
     ap.add_argument("--json", default=None)
+    ap.add_argument("--sweep", default=None, metavar="FILE", help="time this sweep file instead of the engine")
+    ap.add_argument("--progress", action="store_true", help="with --sweep: show the progress bar (no --quiet)")
     args = ap.parse_args()
+    if args.sweep is not None and not os.path.isfile(args.sweep):
+        ap.error(f"--sweep: got {args.sweep!r}; allowed: an existing sweep file")
     if args.rounds < 1:
         ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")
     with tempfile.TemporaryDirectory(prefix="smojax-revisions-") as tmp:
@@ -81,6 +135,9 @@ def main():
             after = ROOT if args.after is None else _worktree(args.after, tmp)
             if args.after is not None:
                 trees.append(after)
+            if args.sweep is not None:
+                _compare_sweeps(before, after, args, tmp)
+                return
             ratios = {f"{d} B={b}": [] for d, b in ROWS}
             for r in range(args.rounds):
                 b, a = _rates(before, args.engine), _rates(after, args.engine)

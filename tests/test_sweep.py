@@ -263,8 +263,8 @@ def test_region_map_marks_non_ok_settings(tmp_path):
 
 @pytest.mark.parametrize("progress", [False, True])
 def test_a_sweep_compiles_each_program_once(tmp_path, progress):
-    """The first chunk's programs are compiled ahead, while the results store is written in
-    another thread; the chunks' own calls then find them compiled."""
+    """Every chunk has the same shapes, so the sweep compiles its run (or, with the progress
+    bar, its three segment programs) once."""
     import logging
 
     import jax

@@ -13,7 +13,6 @@ import dataclasses
 import json
 import os
 import sys
-import threading
 import warnings
 from typing import Callable
 
@@ -62,7 +61,10 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     """
     n = len(rows)
     keep = tuple(keep or sw.spec.keep)
-    cfg, batch, devices = _chunk_inputs(sw, rows, chunk_size, combo, config, keep)
+    # only the metrics returned are accumulated (the same values, less work per step)
+    cfg = dataclasses.replace(config or config_for(sw, combo), metrics=keep)
+    padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
+    batch, devices = _on_devices(build_batch(sw, padded), np.dtype(cfg.dtype))
     if on_progress is not None and cfg.save_every is None:
         seg = compile_segmented(cfg, batched=True, devices=devices)
         carry = seg.start(batch)
@@ -88,27 +90,6 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     return out
 
 
-def _chunk_inputs(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int, config, keep: tuple[str, ...]):
-    """``(config, batch, devices)`` of a chunk's run: ``rows`` padded to ``chunk_size`` (with its
-    last row) and sharded over the devices; only the metrics in ``keep`` are accumulated."""
-    cfg = dataclasses.replace(config or config_for(sw, combo), metrics=keep)
-    padded = np.concatenate([rows, np.full(chunk_size - len(rows), rows[-1], dtype=rows.dtype)])
-    batch, devices = _on_devices(build_batch(sw, padded), np.dtype(cfg.dtype))
-    return cfg, batch, devices
-
-
-def lower_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, segmented: bool = False) -> list:
-    """The lowered programs that :func:`run_chunk` runs for these arguments (``segmented``: with
-    ``on_progress``). Compiling them fills the compilation cache that :func:`run_chunk`'s calls
-    then hit; XLA compiles without holding Python's lock, so other threads run meanwhile."""
-    cfg, batch, devices = _chunk_inputs(sw, rows, chunk_size, combo, None, tuple(sw.spec.keep))
-    if segmented and cfg.save_every is None:
-        seg = compile_segmented(cfg, batched=True, devices=devices)
-        carry = seg.start(batch)  # the real carry: its placement is part of the programs' signature
-        return [seg.advance.lower(batch, carry), seg.finish.lower(carry)]
-    return [compile_run(cfg, batched=True, devices=devices).lower(batch)]
-
-
 def finish_chunk(sw: Sweep, out: str, c: int, chunk_size: int, res: dict) -> None:
     """Store chunk ``c``: its region of ``results.zarr``, then its chunk file (which marks it done)."""
     write_region(sw, out, c, chunk_size, res)
@@ -127,12 +108,6 @@ def progress_bar(total: float, desc: str, unit: str = "setting"):
 def prepare_output(sw: Sweep, out: str, man: dict, resume: bool) -> None:
     """Check ``out`` against ``man`` (same sweep and chunking to resume), then write the manifest,
     the sweep file, the plug-in list and the empty results store (every executor does this)."""
-    check_output(out, man, resume)
-    write_output(sw, out, man)
-
-
-def check_output(out: str, man: dict, resume: bool) -> None:
-    """Create ``out/chunks``; fail if ``out`` holds another sweep or chunking (``ConfigError``)."""
     os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
     mpath = os.path.join(out, "manifest.json")
     if os.path.exists(mpath):
@@ -145,38 +120,12 @@ def check_output(out: str, man: dict, resume: bool) -> None:
             raise ConfigError(f"{out}: --resume needs the same sweep file and chunk size "
                               f"(stored digest {old.get('digest')}, chunk {old.get('chunk_size')}; "
                               f"now {man['digest']}, chunk {man['chunk_size']})")
-
-
-def write_output(sw: Sweep, out: str, man: dict) -> None:
-    """Write the manifest, the sweep file, the plug-in list and the empty results store."""
-    write_json_atomic(os.path.join(out, "manifest.json"), man)
+    write_json_atomic(mpath, man)
     with open(os.path.join(out, "sweep.toml"), "w") as f:
         f.write(sw.spec.text)
     if sw.plugins:  # so that merge, plot and resume in another folder find the plug-ins again
         write_json_atomic(os.path.join(out, "plugins.json"), list(sw.plugins))
     init_zarr(sw, out, man)
-
-
-class _Background(threading.Thread):
-    """``fn(*args)`` in a thread; :meth:`result` waits for it and raises what it raised."""
-
-    def __init__(self, fn: Callable, *args):
-        super().__init__(name="smojax-output", daemon=True)
-        self._call, self._error = (fn, args), None
-        self.start()
-
-    def run(self) -> None:
-        fn, args = self._call
-        try:
-            fn(*args)
-        except BaseException as e:  # noqa: BLE001 - handed to the caller by result()
-            self._error = e
-
-    def result(self) -> None:
-        self.join()
-        if self._error is not None:
-            err, self._error = self._error, None
-            raise err
 
 
 def run_sweep(
@@ -208,24 +157,12 @@ def run_sweep(
     size = chunk_size or default_chunk_size(sw, 1)  # the blocks: independent of the devices
     compiled = device_chunk_size(size, len(jax.devices()))  # each call padded for the devices
     man = manifest(sw, size)
-    check_output(out, man, resume)
+    prepare_output(sw, out, man, resume)
     i, n = shard
     mine = [c for c in range(man["n_chunks"]) if c % n == i]
     todo = [c for c in mine if not (resume and os.path.exists(chunk_path(out, c)))]
     remove_stale_tmp(out, todo)
     plan_rows = [chunk_rows(sw, c, size) for c in todo]
-    # The results store (xarray and zarr imported, its arrays created: 1-1.5 s of Python) is
-    # written while XLA compiles the first chunk's programs, which leaves Python's lock free;
-    # tracing them holds it, so the writer starts after the tracing.
-    lowered = lower_chunk(sw, plan_rows[0][1], compiled, plan_rows[0][0], segmented=progress) if todo else []
-    writer = _Background(write_output, sw, out, man)
-    try:
-        for program in lowered:
-            program.compile()
-    except BaseException:
-        writer.join()
-        raise
-    writer.result()
     bar = progress_bar(sum(len(r) for _, r in plan_rows), sw.spec.name) if progress else None
     try:
         for c, (combo, rows) in zip(todo, plan_rows):
