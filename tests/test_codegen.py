@@ -74,8 +74,8 @@ def test_an_option_this_xla_does_not_know_falls_back_with_a_warning(monkeypatch)
 
 
 def _s1_grid(n: int = 24):
-    """``n`` S1 settings differing in the task gains and the dynamics uncertainty (the grid of
-    tests/test_sweep.py's small sweep: k4c x k5 x two rel_H / rel_C samples)."""
+    """``n`` S1 settings differing in the task gains (k4c x k5, 3 x 4, repeated) and in the
+    dynamics uncertainty (rel_H, rel_C drawn per setting), over 0.4 s."""
     from smojax.engine.paths import get_leaf, set_leaf
 
     p, c = smojax.scenario("s1")
