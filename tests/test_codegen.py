@@ -9,6 +9,8 @@ the batch size until they were written in one fixed order (``smojax._math.ordere
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
 import warnings
 
 import jax
@@ -73,23 +75,6 @@ def test_an_option_this_xla_does_not_know_falls_back_with_a_warning(monkeypatch)
         codegen._cpu_accepts.cache_clear()
 
 
-def _s1_grid(n: int = 24):
-    """``n`` S1 settings differing in the task gains (k4c x k5, 3 x 4, repeated) and in the
-    dynamics uncertainty (rel_H, rel_C drawn per setting), over 0.4 s."""
-    from smojax.engine.paths import get_leaf, set_leaf
-
-    p, c = smojax.scenario("s1")
-    pb = jax.tree_util.tree_map(np.asarray, broadcast_params(p, n))
-    rng = np.random.default_rng(7)
-    k4c, k5 = np.meshgrid(np.geomspace(0.5, 2.0, 3), [10.0, 20.0, 40.0, 80.0], indexing="ij")
-    reps = -(-n // k4c.size)
-    pb = set_leaf(pb, "task.k4c", np.tile(k4c.ravel(), reps)[:n, None] * np.ones_like(get_leaf(pb, "task.k4c")))
-    pb = set_leaf(pb, "task.k5", np.tile(k5.ravel(), reps)[:n, None] * np.ones_like(get_leaf(pb, "task.k5")))
-    pb = pb._replace(unc=pb.unc._replace(rel_H=rng.uniform(-0.1, 0.1, (n, 1)) * np.ones((n, 2)),
-                                         rel_C=rng.normal(0.0, 0.05, (n, 1)) * np.ones((n, 2))))
-    return pb, dataclasses.replace(c, horizon=0.4)
-
-
 @pytest.mark.parametrize("engine", [
     "reference",
     pytest.param("components", marks=pytest.mark.xfail(
@@ -98,7 +83,10 @@ def _s1_grid(n: int = 24):
         "(docs/performance.md, 'A setting's place in its batch')")),
 ])
 def test_a_setting_gives_the_same_bits_wherever_it_sits_in_its_batch(engine):
-    pb, c = _s1_grid()
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    from batch_places import s1_grid  # the grid benchmarks/batch_places.py measures
+
+    pb, c = s1_grid()
     fn = smojax.compile(dataclasses.replace(c, engine=engine), batched=True)
     ref = jax.tree_util.tree_map(np.asarray, fn(pb).metrics)
     for seed in range(3):
