@@ -24,10 +24,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ROWS = [(dtype, batch) for dtype in ("float64", "float32") for batch in (64, 1024, 8192)]
@@ -74,9 +76,6 @@ print(f"{len(a.data_vars)} variables, bit for bit the same" if not diff else "di
 
 def _sweep_wall(src: str, file: str, out: str, progress: bool) -> float:
     """Wall seconds of ``smojax sweep FILE`` run from the tree ``src`` into ``out``."""
-    import shutil
-    import time
-
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=src)
     env.pop("XLA_FLAGS", None)  # the CLI's own choice of host devices

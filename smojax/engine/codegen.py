@@ -16,7 +16,8 @@ generate the same arithmetic for every element whatever the batch size; it also 
 in about 0.6x the time. That holds for the default engine; the component form's bits still
 depend on a setting's place in its batch, since a sum of two products becomes a fused
 multiply-add in one of two ways, not always the same in a kernel's vectorised loop and in
-its remainder loop (docs/performance.md, "A setting's place in its batch"). ``codegen = "xla"`` keeps XLA's default, which runs the component
+its remainder loop (docs/performance.md, "A setting's place in its batch").
+``codegen = "xla"`` keeps XLA's default, which runs the component
 form in float32 1.3-1.7x faster (docs/performance.md). Off the CPU, and on a jaxlib that does
 not know the option, the programs are compiled with XLA's defaults.
 
