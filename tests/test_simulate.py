@@ -39,7 +39,7 @@ def test_vmap_equals_loop_bit_for_bit(engine):
 
 
 def test_jit_equals_no_jit():
-    p, cfg = scenario("joint", horizon=0.02)
+    p, cfg = scenario("joint", horizon=0.005)  # 50 steps: the eager run dispatches every operation
     jitted = simulate(p, cfg)
     with jax.disable_jit():
         eager = run(p, cfg)

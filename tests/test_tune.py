@@ -20,34 +20,42 @@ def _fd(loss, u, h=1e-5):
     return g
 
 
-@pytest.mark.parametrize(
-    "trainable",
-    [
-        Trainable("task.k5", transform="softplus"),
-        Trainable("smo.mu"),  # the smooth-sign width (log)
-        # the same log transform on three more leaves: slow (the suite's time budget)
-        pytest.param(Trainable("task.k4c"), marks=pytest.mark.slow),  # a gain
-        pytest.param(Trainable("task.lam"), marks=pytest.mark.slow),  # lambda of Phi
-        Trainable("task.sigma4", transform="sigmoid", lo=0.0, hi=1.0),  # an exponent
-        pytest.param(Trainable("kobs.k4", index=(1,)), marks=pytest.mark.slow),  # one robot's entry
-    ],
-    ids=lambda t: f"{t.leaf}{list(t.index) or ''}:{t.transform}",
-)
-def test_gradient_equals_central_finite_differences(trainable, modes=("forward",)):
+def _fd_check(trainables, modes):
     # RK4 at a small step: the semi-implicit scheme's frozen power gains make the discrete map
     # rough at chi ~ 0 (see docs/tuning.md), the explicit scheme keeps it smooth
     p, cfg = scenario("s1", horizon=0.15, integrator="rk4", dt=2e-4)
     p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
-    loss = jax.jit(make_loss(p, cfg, (trainable,), SMOOTH))
-    u = initial_u(p, (trainable,))
+    loss = jax.jit(make_loss(p, cfg, trainables, SMOOTH))
+    u = initial_u(p, trainables)
+    fd = _fd(loss, u)
+    assert np.all(np.abs(fd) > 1e-6 * abs(float(loss(jnp.asarray(u))))), fd  # every entry is a real check
     for mode in modes:
         val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
         assert np.all(np.isfinite(np.asarray(g)))
-        np.testing.assert_allclose(np.asarray(g), _fd(loss, u), rtol=1e-4, atol=1e-9 * abs(float(val)))
+        np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-9 * abs(float(val)), err_msg=mode)
 
 
-def test_reverse_mode_gradient_equals_finite_differences():
-    test_gradient_equals_central_finite_differences(Trainable("task.sigma4", transform="sigmoid"), modes=("reverse",))
+def test_gradient_equals_central_finite_differences_in_both_modes():
+    """A gain (softplus), the smooth-sign width (log) and an exponent (sigmoid) in one parameter
+    vector: forward and reverse mode each equal central differences entry by entry (one loss
+    compiled for all three, which keeps the suite's time budget)."""
+    _fd_check((Trainable("task.k5", transform="softplus"), Trainable("smo.mu"),
+               Trainable("task.sigma4", transform="sigmoid", lo=0.0, hi=1.0)), ("forward", "reverse"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "trainable",
+    [
+        Trainable("task.k4c"),  # a gain
+        Trainable("task.lam"),  # lambda of Phi
+        Trainable("kobs.k4", index=(1,)),  # one robot's entry
+    ],
+    ids=lambda t: f"{t.leaf}{list(t.index) or ''}:{t.transform}",
+)
+def test_gradient_equals_central_finite_differences_for_more_leaves(trainable):
+    # the log transform on three more leaves, one at a time
+    _fd_check((trainable,), ("forward",))
 
 
 def test_reparameterisation_round_trip_and_bounds():

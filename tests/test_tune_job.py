@@ -68,8 +68,8 @@ def test_checkpointed_scan_equals_the_plain_scan_in_value_and_gradient():
     u = jnp.asarray(tune.initial_u(p, ts))
     plain = tune.make_loss(p, cfg, ts, {"iae_task_mm_s": 1.0}, remat=False)
     ckpt = tune.make_loss(p, cfg, ts, {"iae_task_mm_s": 1.0}, remat=True)
-    v1, g1 = jax.value_and_grad(plain)(u)
-    v2, g2 = jax.value_and_grad(ckpt)(u)
+    v1, g1 = jax.jit(jax.value_and_grad(plain))(u)  # jitted, as the tuning loop runs them
+    v2, g2 = jax.jit(jax.value_and_grad(ckpt))(u)
     np.testing.assert_allclose(float(v1), float(v2), rtol=1e-13)
     np.testing.assert_allclose(np.asarray(g1), np.asarray(g2), rtol=1e-10)
 

@@ -70,16 +70,15 @@ def test_verify_never_changes_the_main_results_and_its_sample_is_seeded(tmp_path
     f = tmp_path / "c.toml"
     f.write_text(COARSE.format(dt=2e-3).replace("horizon = 4.0", "horizon = 1.0").replace("t_max_s = 3.0", "t_max_s = 0.8"))
     assert _cli("sweep", str(f), "--out", str(tmp_path / "plain"), "--quiet", "--no-plot").returncode == 0
-    for name in ("v1", "v2"):
-        r = _cli("sweep", str(f), "--out", str(tmp_path / name), "--verify", "0.3", "--quiet", "--no-plot")
-        assert r.returncode == 0, r.stderr
+    r = _cli("sweep", str(f), "--out", str(tmp_path / "v1"), "--verify", "0.3", "--quiet", "--no-plot")
+    assert r.returncode == 0, r.stderr
     plain, v1 = open_results(str(tmp_path / "plain")), open_results(str(tmp_path / "v1"))
     for k in plain.data_vars:
         np.testing.assert_array_equal(plain[k].values, v1[k].values)
     assert (tmp_path / "plain" / "results.csv").read_bytes() == (tmp_path / "v1" / "results.csv").read_bytes()
-    a, b = (np.load(tmp_path / n / "verify.npz") for n in ("v1", "v2"))
-    np.testing.assert_array_equal(a["rows"], b["rows"])
-    # another seed draws another share of the rest (the boundary settings stay)
+    a = np.load(tmp_path / "v1" / "verify.npz")
+    # the CLI's sample is the one its seed (0 by default) draws; another seed draws another share
+    # of the rest (the boundary settings stay)
     sw = plan.load(str(f))
     ds = open_results(str(tmp_path / "plain"))
     rows0, edge0 = verify.sample(sw, ds, verify.VerifySpec(0.3, seed=0))
