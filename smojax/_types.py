@@ -49,6 +49,23 @@ def resolve_dtype(name: str) -> jnp.dtype:
     return jnp.dtype(name)
 
 
+def strong_floats(tree: Any) -> Any:
+    """``tree`` with every weakly typed floating leaf (a Python float, ``jnp.asarray(0.4)``) made
+    a strongly typed array of the same dtype and value; other leaves untouched.
+
+    A compiled program is cached per argument type, and weak and strong types differ there:
+    without this, two settings that differ only in how a leaf was written (``jnp.asarray(0.4)``
+    or ``np.float64(0.4)``) would each compile the same program.
+    """
+
+    def _strong(x):
+        if isinstance(x, float) or (getattr(x, "weak_type", False) and jnp.issubdtype(x.dtype, jnp.floating)):
+            return jnp.asarray(x, dtype=jnp.result_type(x))
+        return x
+
+    return jax.tree_util.tree_map(_strong, tree)
+
+
 def cast_tree(tree: Any, dtype: jnp.dtype) -> Any:
     """Cast every floating leaf of ``tree`` to ``dtype`` (other leaves untouched)."""
 

@@ -59,6 +59,24 @@ def test_second_call_with_new_values_does_not_recompile():
     assert np.isfinite(float(r2.metrics.eps_final_mm))
 
 
+def test_leaves_written_weakly_typed_share_the_compiled_program():
+    """S1 and S2 differ in values only, but S1's disturbance leaves are written ``jnp.asarray(0.4)``
+    (weakly typed) where S2's are zeros, and the reverse: one compiled program for both, and for
+    a leaf set from a Python float, a weak array or a NumPy float."""
+    _, cfg = scenario("s1", horizon=0.052)  # a config no other test uses
+    fn = smojax.compile(cfg, batched=True)
+    p1, p2 = scenario("s1")[0], scenario("s2")[0]
+    assert {bool(getattr(x, "weak_type", False)) for x in (p1.theta.step_amp, p2.theta.step_amp)} == {True, False}
+    r1, r2 = simulate(p1, cfg), simulate(p2, cfg)
+    assert fn._cache_size() == 1
+    for mu in (0.05, jnp.asarray(0.05), np.float64(0.05)):
+        p = p1._replace(smo=p1.smo._replace(mu=mu))
+        simulate(p, cfg)
+        simulate_batch(stack_params([p, p2]), cfg)
+        assert fn._cache_size() == 1, type(mu)
+    assert float(r1.metrics.eps_final_mm) != float(r2.metrics.eps_final_mm)  # two settings, not one
+
+
 @pytest.mark.parametrize("engine", ["reference", "components"])
 def test_failing_setting_does_not_leak_into_the_batch(engine):
     p, cfg = scenario("joint", horizon=0.5, engine=engine)

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from smojax._types import strong_floats
 from smojax.physics.model import inverse_kinematics
 from smojax.engine.params import InitialState, Params, SimConfig, default_params
 from smojax.physics.robots import Robot, stack_pair, unstack_pair
@@ -99,4 +100,4 @@ def scenario(name: str, **config_overrides) -> tuple[Params, SimConfig]:
 
 def stack_params(items: list[Params]) -> Params:
     """Stack unbatched ``Params`` into one batch along a new leading axis."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *map(strong_floats, items))

@@ -15,7 +15,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from smojax._types import Array, cast_tree, resolve_dtype
+from smojax._types import Array, cast_tree, resolve_dtype, strong_floats
 from smojax.engine import codegen, components, rows, step as reference
 from smojax.engine.metrics import Metrics, finalize
 from smojax.engine.metrics import init as metrics_init
@@ -353,6 +353,7 @@ def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None
         settings per device, run over them in one program (:func:`compile`), and the padding
         dropped: the results equal one device's bit for bit.
     """
+    params = strong_floats(params)  # one compiled program whether a leaf was written weakly typed or not
     if devices is None:
         return compile(config, True)(params)
     if isinstance(devices, str) and devices != "all":
@@ -369,5 +370,8 @@ def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None
 
 
 def broadcast_params(params: Params, batch: int) -> Params:
-    """Give every leaf of ``params`` a leading batch axis of size ``batch``."""
-    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (batch,) + jnp.shape(x)), params)
+    """Give every leaf of ``params`` a leading batch axis of size ``batch`` (floating leaves
+    strongly typed, so that settings written with Python floats or ``jnp.asarray`` share one
+    compiled program: :func:`smojax._types.strong_floats`)."""
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (batch,) + jnp.shape(x)),
+                                  strong_floats(params))
