@@ -24,6 +24,8 @@ first variant):
   and to the settling time alone, on sweep_10k's step (S1) and the joint workload, both step forms;
 * ``devices``: one program per host device (one compilation each) against the batch sharded over
   all host devices in one ``shard_map`` program (one compilation): first call, bits, rates;
+* ``build``: where building a program goes: tracing (unbatched, one ``vmap``, the rows' two),
+  lowering and XLA's compilation with rows and on one axis, and one traced operation's cost;
 * ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
   devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
 
@@ -272,8 +274,70 @@ def part_devices(rounds):
                    + ", ".join(f"{v:.2f} s" for v in first.values()) + f"; bits {'equal' if same else 'DIFFER'})", best)
 
 
+def _timed(f) -> float:
+    t0 = time.perf_counter()
+    f()
+    return time.perf_counter() - t0
+
+
+def part_build(rounds):
+    """Where building a program goes, S1 and the joint workload in both step forms (B = 64,
+    float64, 0.2 s horizon; best of ``rounds``, every cache cleared before each): tracing the
+    single-setting run to a jaxpr, then under one ``vmap`` (one axis) and under two (the
+    component form's rows, ``smojax.engine.rows``); ``lower`` and XLA's ``compile`` of the
+    batched program with its rows and with one axis; and what tracing one operation costs
+    written with ``jax.Array`` operators (``jnp``'s jitted ufuncs) or with ``lax`` directly."""
+    from smojax.engine import rows
+
+    applies = rows.applies
+    for scen in ("s1", "joint"):
+        for engine in ("reference", "components"):
+            p, cfg = scenario(scen, horizon=0.2, engine=engine)
+            g = lambda q, cfg=cfg: sim.run(q, cfg).metrics  # noqa: E731
+            bp = broadcast_params(p, 64)
+            bp2 = jax.tree_util.tree_map(lambda x: x.reshape((4, 16) + x.shape[1:]), bp)
+            best = {}
+            for _ in range(rounds):
+                for name, fn, arg in (("trace", g, p), ("vmap", jax.vmap(g), bp),
+                                      ("vmap(vmap)", jax.vmap(jax.vmap(g)), bp2)):
+                    jax.clear_caches()
+                    best[name] = min(best.get(name, 1e9), _timed(lambda: jax.make_jaxpr(fn)(arg)))
+                for layout in ("rows", "one axis"):
+                    rows.applies = applies if layout == "rows" else (lambda *a: False)
+                    sim._cached.cache_clear()
+                    jax.clear_caches()
+                    fn = sim.compile(cfg, True)
+                    t0 = time.perf_counter()
+                    lo = fn.lower(bp)
+                    t1 = time.perf_counter()
+                    lo.compile()
+                    t2 = time.perf_counter()
+                    best[f"lower[{layout}]"] = min(best.get(f"lower[{layout}]", 1e9), t1 - t0)
+                    best[f"compile[{layout}]"] = min(best.get(f"compile[{layout}]", 1e9), t2 - t1)
+            rows.applies = applies
+            sim._cached.cache_clear()
+            print(f"build {scen} {engine}: " + "  ".join(f"{k} {v:.2f} s" for k, v in best.items()), flush=True)
+
+    def ops(x, y):
+        for _ in range(2000):
+            x = x * y + y
+        return x
+
+    def prims(x, y):
+        for _ in range(2000):
+            x = lax.add(lax.mul(x, y), y)
+        return x
+
+    for name, f, shape in (("operators", ops, ()), ("lax", prims, ()), ("operators, vmap", jax.vmap(ops), (8,)),
+                           ("lax, vmap", jax.vmap(prims), (8,))):
+        t = min(_timed(lambda: (jax.clear_caches(), jax.make_jaxpr(f)(jnp.ones(shape), jnp.ones(shape))))
+                for _ in range(rounds))
+        print(f"build: tracing one operation, {name}: {t / 4000 * 1e6:.0f} us", flush=True)
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "options": part_options, "rates": part_rates,
-         "bits": part_bits, "segments": part_segments, "metrics": part_metrics, "devices": part_devices}
+         "bits": part_bits, "segments": part_segments, "metrics": part_metrics, "devices": part_devices,
+         "build": part_build}
 
 
 def main():
