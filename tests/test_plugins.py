@@ -92,9 +92,9 @@ def test_a_missing_plugin_module_is_named(tmp_path):
 def test_forward_mode_gradient_through_plugin_gain_matches_finite_differences(my_pid):
     p, cfg = smojax.scenario("joint", controller="my_pid", horizon=0.3)
     tr = (gradients.Trainable("my_pid.Kp"),)
-    loss = gradients.make_loss(p, cfg, tr, {"iae_joint_rad_s": 1.0})
+    loss = jax.jit(gradients.make_loss(p, cfg, tr, {"iae_joint_rad_s": 1.0}))  # jitted, as the tuner runs it
     u0 = jnp.asarray(gradients.initial_u(p, tr))
-    val, grad = gradients.value_and_grad(loss, u0, mode="forward")
+    val, grad = jax.jit(lambda v: gradients.value_and_grad(loss, v, mode="forward"))(u0)
     h = 1e-5
     fd = (loss(u0 + h) - loss(u0 - h)) / (2 * h)
     assert abs(float(grad[0])) > 1e-6  # the gain matters

@@ -20,10 +20,12 @@ def _fd(loss, u, h=1e-5):
     return g
 
 
-def _fd_check(trainables, modes):
-    # RK4 at a small step: the semi-implicit scheme's frozen power gains make the discrete map
-    # rough at chi ~ 0 (see docs/tuning.md), the explicit scheme keeps it smooth
-    p, cfg = scenario("s1", horizon=0.15, integrator="rk4", dt=2e-4)
+def _fd_check(trainables, modes, integrator="euler", dt=1e-4):
+    # an explicit scheme at a small step: the semi-implicit scheme's frozen power gains make the
+    # discrete map rough at chi ~ 0 (see docs/tuning.md), the explicit schemes keep it smooth.
+    # Euler by default: its program compiles in a third of RK4's time, and what is checked,
+    # the derivative of the discrete map, does not depend on the scheme's order
+    p, cfg = scenario("s1", horizon=0.15, integrator=integrator, dt=dt)
     p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
     loss = jax.jit(make_loss(p, cfg, trainables, SMOOTH))
     u = initial_u(p, trainables)
@@ -54,8 +56,8 @@ def test_gradient_equals_central_finite_differences_in_both_modes():
     ids=lambda t: f"{t.leaf}{list(t.index) or ''}:{t.transform}",
 )
 def test_gradient_equals_central_finite_differences_for_more_leaves(trainable):
-    # the log transform on three more leaves, one at a time
-    _fd_check((trainable,), ("forward",))
+    # the log transform on three more leaves, one at a time, through RK4's four stages
+    _fd_check((trainable,), ("forward",), integrator="rk4", dt=2e-4)
 
 
 def test_reparameterisation_round_trip_and_bounds():
