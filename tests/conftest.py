@@ -13,3 +13,14 @@ os.environ.setdefault("SMOJAX_CACHE_DIR", tempfile.mkdtemp(prefix="smojax-test-c
 # the default of one per core, and that the count changes no result): every extra device
 # compiles the same program once more, which the suite's many small runs would pay each time.
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (the suite's default): one worker per core this process may use, at most 8.
+
+    The suite is compile-bound and XLA compiles a program mostly on one thread, so a second
+    worker on a second core nearly halves its time. The count is the affinity mask's (what a
+    container or CI runner grants), not the machine's; ``-n 0`` runs everything in this process.
+    """
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(n, 8))

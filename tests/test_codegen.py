@@ -41,7 +41,9 @@ def _same(a, b) -> bool:
     ("task", dict(engine="reference"), (1, 3, 257)),
     ("task", dict(engine="reference", controller="afc", variant=None), (3, 257)),
     ("task", dict(engine="components"), (2, 3, 257)),
-    ("task", dict(engine="components", controller="afc", variant=None), (3, 257)),
+    # AFC in the component form: slow, for the suite's time budget (the component form's sizes
+    # are checked on the SMOBC above, AFC's on the default engine)
+    pytest.param("task", dict(engine="components", controller="afc", variant=None), (3, 257), marks=pytest.mark.slow),
 ])
 def test_a_setting_gives_the_same_bits_in_every_batch_size(name, cfg, sizes):
     runs = [_setting0(name, b, **cfg) for b in sizes]
@@ -78,7 +80,7 @@ def test_an_option_this_xla_does_not_know_falls_back_with_a_warning(monkeypatch)
 @pytest.mark.parametrize("engine, cfg", [
     ("reference", {}),
     ("components", {}),  # in rows (smojax.engine.rows); on one axis 25 metric values differed here
-    ("components", dict(integrator="rk4")),
+    pytest.param("components", dict(integrator="rk4"), marks=pytest.mark.slow),  # ~20 s of compiling: slow
 ])
 def test_a_setting_gives_the_same_bits_wherever_it_sits_in_its_batch(engine, cfg):
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
