@@ -19,7 +19,8 @@ def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (the suite's default): one worker per core this process may use, at most 8.
 
     The suite is compile-bound and XLA compiles a program mostly on one thread, so a second
-    worker on a second core nearly halves its time. The count is the affinity mask's (what a
+    worker uses a core that would sit half idle (1.27x on five heavy files on 2 cores,
+    ``benchmarks/suite_workers.py``). The count is the affinity mask's (what a
     container or CI runner grants), not the machine's; ``-n 0`` runs everything in this process.
     """
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

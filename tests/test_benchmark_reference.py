@@ -34,13 +34,13 @@ def test_reference_traced_with_jax_numpy_equals_numpy(scheme):
     m = ceiling._jax_reference(pow_explog=False)
     with jax.numpy_dtype_promotion("standard"):  # the hand-written step multiplies by booleans
         Pj = tuple(jnp.asarray(x) for x in P)
+        one = lambda t, s: m.step(t, 1e-4, scheme, Pj, s)  # noqa: E731
         if scheme == ref.SCHEMES["rk4"]:
             # XLA takes ~18 s to compile RK4's four stages as one program and ~1 s for one
             # stage: the stages run compiled, their combination operation by operation
             m._pair_rate = jax.jit(m._pair_rate)
-            one = lambda t, s: m.step(t, 1e-4, scheme, Pj, s)  # noqa: E731
         else:
-            one = jax.jit(lambda t, s: m.step(t, 1e-4, scheme, Pj, s))
+            one = jax.jit(one)
         got = tuple(jnp.asarray(x) for x in s0)
         for k in range(50):
             got = one(k * 1e-4, got)
