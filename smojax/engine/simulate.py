@@ -83,6 +83,29 @@ def _steps(n: int, indexed: bool = True):
     return jnp.arange(n, dtype=jnp.int32) if indexed else None
 
 
+def _per_setting(tree, like):
+    """``tree`` unchanged in value, tied to ``like`` (a leaf of the setting's state).
+
+    ``where(like == like, x, x)`` is ``x`` for every ``like`` (XLA folds it away, the compiled
+    program is unchanged); it only makes ``tree``'s leaves depend on the setting. Under ``vmap``
+    the constant initial values (metric accumulators, status, failure time, an empty record)
+    then start batched, as the loop makes them after one step, and ``lax.scan``'s batching rule,
+    which batches the loop body again until the set of batched carry leaves stops changing,
+    batches it once instead of twice: 0.4-0.5 s less to build a batched program
+    (``python benchmarks/step_costs.py --part build``).
+    """
+    ref = jnp.reshape(like, (-1,))[0]
+    same = ref == ref
+    return jax.tree_util.tree_map(lambda x: jnp.where(same, x, x), tree)
+
+
+def _tie(carry):
+    """The initial carry with every leaf but the step counter (``carry[0]``, shared by all
+    settings) tied to the setting's state (``carry[1]``), see :func:`_per_setting`."""
+    like = jax.tree_util.tree_leaves(carry[1])[0]
+    return (carry[0],) + tuple(_per_setting(c, like) for c in carry[1:])
+
+
 def scan_checkpointed(body, carry, n: int, indexed: bool = True):
     """``lax.scan(body, carry, _steps(n))[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
 
@@ -118,7 +141,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
     eng = _ENGINES[cfg.engine]
     indexed = cfg.engine == "components"
     step = eng.make_step(p, cfg)
-    carry = eng.initial_carry(p, cfg, dtype)
+    carry = _tie(eng.initial_carry(p, cfg, dtype))
     k = cfg.save_every
     if k is None:
         body = lambda c, i: (step(c, i)[0], None)  # noqa: E731
@@ -140,6 +163,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
 
             rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                           jax.eval_shape(lambda: step(c, jnp.zeros((), jnp.int32))[1]))
+            rec0 = _per_setting(rec0, jax.tree_util.tree_leaves(c[1])[0])
             (c, rec), _ = jax.lax.scan(inner, (c, rec0), jnp.arange(k))
             return c, rec
 
