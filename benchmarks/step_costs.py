@@ -26,6 +26,7 @@ first variant):
   all host devices in one ``shard_map`` program (one compilation): first call, bits, rates;
 * ``build``: where building a program goes: tracing (unbatched, one ``vmap``, the rows' two),
   lowering and XLA's compilation with rows and on one axis, and one traced operation's cost;
+* ``optlevel``: XLA's backend (LLVM) optimisation levels 3 to 0: compile time and rate;
 * ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
   devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
 
@@ -335,9 +336,29 @@ def part_build(rounds):
         print(f"build: tracing one operation, {name}: {t / 4000 * 1e6:.0f} us", flush=True)
 
 
+def part_optlevel(rounds):
+    """XLA's backend (LLVM) optimisation level 3 (its default), 2, 1 and 0 on top of the
+    reproducible code generation: XLA's compile time (wall and process CPU; best of ``rounds``)
+    and the rate, both step forms, the benchmark workload at B = 1024."""
+    for engine in ("reference", "components"):
+        bp, cfg, n = _workload("float64", 1024, engine)
+        compiled, line = {}, []
+        for level in (3, 2, 1, 0):
+            opts = {**REPRO, "xla_backend_optimization_level": level}
+            lo = jax.jit(jax.vmap(functools.partial(sim.run, cfg=cfg))).lower(bp)
+            best = (1e9, 1e9)
+            for _ in range(rounds):
+                c0, t0 = time.process_time(), time.perf_counter()
+                compiled[f"O{level}"] = lo.compile(compiler_options=opts)
+                best = min(best, (time.perf_counter() - t0, time.process_time() - c0))
+            line.append(f"O{level} {best[0]:.2f} s ({best[1]:.2f} s CPU)")
+        print(f"optlevel {engine}, XLA compile: " + "  ".join(line), flush=True)
+        _print(f"optlevel {engine}, rate B=1024", _race(compiled, (bp,), 1024 * n, rounds))
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "options": part_options, "rates": part_rates,
          "bits": part_bits, "segments": part_segments, "metrics": part_metrics, "devices": part_devices,
-         "build": part_build}
+         "build": part_build, "optlevel": part_optlevel}
 
 
 def main():

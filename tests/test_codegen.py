@@ -40,7 +40,7 @@ def _same(a, b) -> bool:
 @pytest.mark.parametrize("name, cfg, sizes", [
     ("task", dict(engine="reference"), (1, 3, 257)),
     ("task", dict(engine="reference", controller="afc", variant=None), (3, 257)),
-    ("task", dict(engine="components"), (2, 3, 257)),
+    ("task", dict(engine="components"), (3, 257)),  # 2 against 3: test_simulate's vmap == loop
     # AFC in the component form: slow, for the suite's time budget (the component form's sizes
     # are checked on the SMOBC above, AFC's on the default engine)
     pytest.param("task", dict(engine="components", controller="afc", variant=None), (3, 257), marks=pytest.mark.slow),

@@ -35,7 +35,9 @@ def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
     (tmp_path / "s.toml").write_text(SWEEP)
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     one = _run(tmp_path, "one", "--devices", "1", env=env)
-    three = _run(tmp_path, "three", "--devices", "3", env=env)
+    off = tmp_path / "off"  # --no-compile-cache: nothing is written to the cache directory
+    three = _run(tmp_path, "three", "--devices", "3", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off)))
+    assert not off.exists() or not _cache_files(off)
     default = _run(tmp_path, "default", env=env)
     single = _run(tmp_path, "single", "--devices", "1", env=env, chunk=1)  # a chunk still holds >= 2 per device
     assert one.attrs["device"].endswith("x1") and three.attrs["device"].endswith("x3")
@@ -89,9 +91,7 @@ def test_the_same_sweep_twice_compiles_once(tmp_path):
     assert first, "the first run stores its compiled programs"
     _run(tmp_path, "second", env=env)
     assert _cache_files(cache) == first  # the second run found them: nothing new compiled
-    off = tmp_path / "off"
-    _run(tmp_path, "third", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off)))
-    assert not off.exists() or not _cache_files(off)
+    # --no-compile-cache writes nothing: checked in test_one_and_several_host_devices_give_identical_sweeps
 
 
 _SHARDED = r"""
@@ -104,7 +104,8 @@ import numpy as np
 from smojax import broadcast_params, scenario, simulate_batch
 from smojax.engine.simulate import compile as compile_run, compile_segmented, shard
 
-for scen, engine, ctrl in (("s1", "reference", "smobc_task"), ("s1", "components", "smobc_task"),
+# the default engine through the sweep executor: test_one_and_several_host_devices_give_identical_sweeps
+for scen, engine, ctrl in (("s1", "components", "smobc_task"),
                            ("joint", "reference", "afc")):  # AFC: a division XLA once rewrote per device count
     p, cfg = scenario(scen, horizon=0.1, engine=engine, controller=ctrl)
     bp = broadcast_params(p, 5)

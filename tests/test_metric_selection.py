@@ -74,7 +74,8 @@ def test_fields_outside_the_selection_stay_as_they_were():
     np.testing.assert_array_equal(new.task.total, acc.task.total)
 
 
-@pytest.mark.parametrize("engine, scen", [("reference", "joint"), ("components", "s1"), ("components", "joint")])
+# each step form once, and each space (joint, task) once: the selection is the same code in both forms
+@pytest.mark.parametrize("engine, scen", [("reference", "joint"), ("components", "s1")])
 def test_selected_metrics_equal_a_full_run_bit_for_bit(engine, scen):
     p, cfg = scenario(scen, horizon=0.6, engine=engine)
     full = simulate(p, cfg)

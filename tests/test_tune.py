@@ -87,7 +87,9 @@ def test_optimise_reduces_the_objective():
 @pytest.mark.parametrize("mode", ["forward", pytest.param("reverse", marks=pytest.mark.slow)])
 def test_component_form_gradient_equals_finite_differences_and_the_reference(mode):
     # the component form differentiates through its materialisation conditionals (reverse
-    # mode: slow, for the suite's time budget; the explicit scheme keeps the map smooth)
+    # mode: slow, for the suite's time budget; the explicit scheme keeps the map smooth); the
+    # central differences are taken on the reference, whose gradient the component form's
+    # must equal to 1e-8
     trainable = Trainable("task.k5", transform="softplus")
     grads = {}
     for engine in ("components", "reference"):
@@ -97,7 +99,7 @@ def test_component_form_gradient_equals_finite_differences_and_the_reference(mod
         u = initial_u(p, (trainable,))
         val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
         grads[engine] = np.asarray(g)
-        if engine == "components":
-            assert np.all(np.isfinite(grads[engine]))
+        assert np.all(np.isfinite(grads[engine])), engine
+        if engine == "reference":  # the cheaper program to compile for the loss the differences need
             np.testing.assert_allclose(grads[engine], _fd(loss, u), rtol=1e-4, atol=1e-9 * abs(float(val)))
-    np.testing.assert_allclose(grads["components"], grads["reference"], rtol=1e-8)
+    np.testing.assert_allclose(grads["components"], grads["reference"], rtol=1e-8)  # so both equal them
