@@ -91,7 +91,7 @@ def _per_setting(tree, like):
     the constant initial values (metric accumulators, status, failure time, an empty record)
     then start batched, as the loop makes them after one step, and ``lax.scan``'s batching rule,
     which batches the loop body again until the set of batched carry leaves stops changing,
-    batches it once instead of twice: 0.4-0.5 s less to build a batched program
+    batches it once instead of twice: 0.2-0.4 s less to build a batched program
     (``python benchmarks/step_costs.py --part build``).
     """
     ref = jnp.reshape(like, (-1,))[0]
