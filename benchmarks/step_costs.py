@@ -36,6 +36,7 @@ Every part but ``segments`` and ``devices`` runs on one host device (unless ``XL
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
 import sys
@@ -281,6 +282,29 @@ def _timed(f) -> float:
     return time.perf_counter() - t0
 
 
+@contextlib.contextmanager
+def _counting_batch_passes():
+    """Counts the jaxprs JAX's batching interpreter batches, by the rule that asks (``lax.scan``'s
+    body, ``lax.cond``'s branches): a wrapper around JAX's internal ``batch_jaxpr`` (benchmark only)."""
+    from jax._src.interpreters import batching
+
+    counts, orig = {"scan": 0, "cond": 0}, batching.batch_jaxpr
+
+    def counted(closed_jaxpr, axis_data, in_batched, instantiate):
+        caller = sys._getframe(1)
+        rule = "scan" if caller.f_code.co_name == "_scan_batching_rule" else (
+            "cond" if caller.f_code.co_filename.endswith("conditionals.py") else None)
+        if rule:
+            counts[rule] += 1
+        return orig(closed_jaxpr, axis_data, in_batched, instantiate)
+
+    batching.batch_jaxpr = counted
+    try:
+        yield counts
+    finally:
+        batching.batch_jaxpr = orig
+
+
 def part_build(rounds):
     """Where building a program goes, S1 and the joint workload in both step forms (B = 64,
     float64, 0.2 s horizon; best of ``rounds``, every cache cleared before each): tracing the
@@ -297,12 +321,15 @@ def part_build(rounds):
             g = lambda q, cfg=cfg: sim.run(q, cfg).metrics  # noqa: E731
             bp = broadcast_params(p, 64)
             bp2 = jax.tree_util.tree_map(lambda x: x.reshape((4, 16) + x.shape[1:]), bp)
-            best = {}
+            best, counts = {}, {}
             for _ in range(rounds):
                 for name, fn, arg in (("trace", g, p), ("vmap", jax.vmap(g), bp),
                                       ("vmap(vmap)", jax.vmap(jax.vmap(g)), bp2)):
                     jax.clear_caches()
-                    best[name] = min(best.get(name, 1e9), _timed(lambda: jax.make_jaxpr(fn)(arg)))
+                    with _counting_batch_passes() as passes:
+                        best[name] = min(best.get(name, 1e9), _timed(lambda: jax.make_jaxpr(fn)(arg)))
+                    if name != "trace":
+                        counts[name] = passes
                 for layout in ("rows", "one axis"):
                     rows.applies = applies if layout == "rows" else (lambda *a: False)
                     sim._cached.cache_clear()
@@ -318,6 +345,8 @@ def part_build(rounds):
             rows.applies = applies
             sim._cached.cache_clear()
             print(f"build {scen} {engine}: " + "  ".join(f"{k} {v:.2f} s" for k, v in best.items()), flush=True)
+            print(f"build {scen} {engine}, jaxprs batched (scan bodies, cond branches): "
+                  + "  ".join(f"{k} {c['scan']}, {c['cond']}" for k, c in counts.items()), flush=True)
 
     def ops(x, y):
         for _ in range(2000):
