@@ -18,8 +18,8 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (the suite's default): one worker per core this process may use, at most 8.
 
-    The suite is compile-bound and XLA compiles a program mostly on one thread, so a second
-    worker uses a core that would sit half idle (1.27x on five heavy files on 2 cores,
+    The suite is compile-bound and one test process keeps about 1.3 cores busy (tracing runs
+    on one thread, XLA's compilation partly on both), so a second worker uses what would sit idle (1.27x on five heavy files on 2 cores,
     ``benchmarks/suite_workers.py``). The count is the affinity mask's (what a
     container or CI runner grants), not the machine's; ``-n 0`` runs everything in this process.
     """
