@@ -19,9 +19,9 @@ def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (the suite's default): one worker per core this process may use, at most 8.
 
     The suite is compile-bound and one test process keeps about 1.3 cores busy (tracing runs
-    on one thread, XLA's compilation partly on both), so a second worker uses what would sit idle (1.27x on five heavy files on 2 cores,
-    ``benchmarks/suite_workers.py``). The count is the affinity mask's (what a
-    container or CI runner grants), not the machine's; ``-n 0`` runs everything in this process.
+    on one thread, XLA's compilation partly on both), so a second worker uses what would sit
+    idle (1.27x on five heavy files on 2 cores, ``benchmarks/suite_workers.py``). The count is
+    the affinity mask's (what a container or CI runner grants), not the machine's; ``-n 0`` runs everything in this process.
     """
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(n, 8))
