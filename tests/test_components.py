@@ -2,8 +2,9 @@
 
 One step from random states (every controller and variant, the three integrators, the model
 forms, the impaired link, a plug-in without a component form) agrees to 1e-12; the paper's
-scenarios agree in settling time to the step and in steady-state error to 1e-6 or to within
-the spread that one ulp of the initial state causes in the reference itself.
+scenarios (S1 and S2 by default, 4.1 and 4.2 with ``-m slow``) agree in settling time to the
+step and in steady-state error to 1e-6 or to within the spread that one ulp of the initial
+state causes in the reference itself.
 """
 
 from __future__ import annotations
@@ -146,7 +147,14 @@ def _one_ulp_moves(p):
     return [p._replace(init=p.init._replace(q0=q)) for q in moved]
 
 
-def test_paper_scenarios_match_reference():
+@pytest.mark.parametrize("names, err", [
+    (("s1", "s2"), "eps_ss_mm"),
+    # 4.1 and 4.2 (two programs each, 15 and 25 s horizons): slow, for the suite's time budget;
+    # the default run holds S1 and S2 (Table 2), the per-step equality above every controller
+    pytest.param(("joint",), "e_ss_rad", marks=pytest.mark.slow),
+    pytest.param(("task",), "eps_ss_mm", marks=pytest.mark.slow),
+], ids=["s1-s2", "joint", "task"])
+def test_paper_scenarios_match_reference(names, err):
     """Settling times to the step; steady-state errors to 1e-6, or within twice the most that one
     ulp of the initial joint angles changes them in either engine. The discrete sliding mode
     amplifies rounding (docs/performance.md): in 4.1 one ulp moves e_ss by 3.8e-3 relative, and
@@ -154,15 +162,14 @@ def test_paper_scenarios_match_reference():
     the component form by up to 3.4e-4, so the envelope is taken from both. S1 and S2 share one
     configuration, so one batch each way."""
     stack = lambda ps: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *ps)  # noqa: E731
-    for names, err in ((("joint",), "e_ss_rad"), (("task",), "eps_ss_mm"), (("s1", "s2"), "eps_ss_mm")):
-        ps = [smojax.scenario(n)[0] for n in names]
-        cfg = smojax.scenario(names[0])[1]
-        m = 1 + len(_one_ulp_moves(ps[0]))
-        batch = stack([q for p in ps for q in [p] + _one_ulp_moves(p)])
-        r = smojax.simulate_batch(batch, dataclasses.replace(cfg, engine="reference")).metrics
-        c = smojax.simulate_batch(batch, dataclasses.replace(cfg, engine="components")).metrics
-        for k, name in enumerate(names):
-            assert float(c.t_settle_s[m * k]) == float(r.t_settle_s[m * k]), name
-            er, ec = (np.asarray(getattr(x, err)[m * k:m * (k + 1)]) for x in (r, c))
-            spread = max(np.max(np.abs(er[1:] - er[0])), np.max(np.abs(ec[1:] - ec[0])))
-            assert abs(ec[0] - er[0]) <= max(1e-6 * abs(er[0]), 2.0 * spread), (name, err, ec[0], er[0], spread)
+    ps = [smojax.scenario(n)[0] for n in names]
+    cfg = smojax.scenario(names[0])[1]
+    m = 1 + len(_one_ulp_moves(ps[0]))
+    batch = stack([q for p in ps for q in [p] + _one_ulp_moves(p)])
+    r = smojax.simulate_batch(batch, dataclasses.replace(cfg, engine="reference")).metrics
+    c = smojax.simulate_batch(batch, dataclasses.replace(cfg, engine="components")).metrics
+    for k, name in enumerate(names):
+        assert float(c.t_settle_s[m * k]) == float(r.t_settle_s[m * k]), name
+        er, ec = (np.asarray(getattr(x, err)[m * k:m * (k + 1)]) for x in (r, c))
+        spread = max(np.max(np.abs(er[1:] - er[0])), np.max(np.abs(ec[1:] - ec[0])))
+        assert abs(ec[0] - er[0]) <= max(1e-6 * abs(er[0]), 2.0 * spread), (name, err, ec[0], er[0], spread)

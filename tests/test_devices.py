@@ -36,7 +36,8 @@ def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     one = _run(tmp_path, "one", "--devices", "1", env=env)
     off = tmp_path / "off"  # --no-compile-cache: nothing is written to the cache directory
-    three = _run(tmp_path, "three", "--devices", "3", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off)))
+    flag = "--xla_force_host_platform_device_count=3"  # an XLA_FLAGS device count is respected
+    three = _run(tmp_path, "three", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off), XLA_FLAGS=flag))
     assert not off.exists() or not _cache_files(off)
     default = _run(tmp_path, "default", env=env)
     single = _run(tmp_path, "single", "--devices", "1", env=env, chunk=1)  # a chunk still holds >= 2 per device
@@ -47,13 +48,6 @@ def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
         np.testing.assert_array_equal(one[k].values, three[k].values)
         np.testing.assert_array_equal(one[k].values, default[k].values)
         np.testing.assert_array_equal(one[k].values, single[k].values)
-
-
-def test_xla_flags_device_count_is_respected(tmp_path):
-    (tmp_path / "s.toml").write_text(SWEEP)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    ds = _run(tmp_path, "flag", env=env)
-    assert ds.attrs["device"].endswith("x2")
 
 
 @pytest.mark.parametrize("bad", [0, -2, 1.5, True])
@@ -104,9 +98,11 @@ import numpy as np
 from smojax import broadcast_params, scenario, simulate_batch
 from smojax.engine.simulate import compile as compile_run, compile_segmented, shard
 
-# the default engine through the sweep executor: test_one_and_several_host_devices_give_identical_sweeps
-for scen, engine, ctrl in (("s1", "components", "smobc_task"),
-                           ("joint", "reference", "afc")):  # AFC: a division XLA once rewrote per device count
+cases = {"s1": ("s1", "components", "smobc_task"),
+         "afc": ("joint", "reference", "afc"),  # AFC: a division XLA once rewrote per device count
+         "segmented": ("s1", "components", "smobc_task")}  # and then the segmented run
+for name in sys.argv[1].split(","):
+    scen, engine, ctrl = cases[name]
     p, cfg = scenario(scen, horizon=0.1, engine=engine, controller=ctrl)
     bp = broadcast_params(p, 5)
     q0 = np.asarray(bp.init.q0).copy()
@@ -117,9 +113,9 @@ for scen, engine, ctrl in (("s1", "components", "smobc_task"),
     assert len(jax.tree_util.tree_leaves(three)[0]) == 5
     for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(three)):
         assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), engine
-    if engine == "reference":
-        continue  # the segmented run over the devices: in one step form
-    six = broadcast_params(p, 6)
+    if name != "segmented":
+        continue
+    six = broadcast_params(p, 6)  # the segmented run over the devices equals the whole run
     devs = tuple(jax.devices())
     x = shard(six, devs)
     assert len(x.init.q0.sharding.device_set) == 3
@@ -134,12 +130,18 @@ print("ok")
 """
 
 
-def test_a_batch_sharded_over_host_devices_equals_one_device():
+@pytest.mark.parametrize("cases", [
+    "s1",
+    # AFC in the default engine and the segmented run: slow, for the suite's time budget (the
+    # default engine's sharding is held by the device-count test above, through the executor)
+    pytest.param("afc,segmented", marks=pytest.mark.slow),
+])
+def test_a_batch_sharded_over_host_devices_equals_one_device(cases):
     """``simulate_batch(..., devices="all")`` (one program over three host devices, padded) gives the
-    one-device results bit for bit in both step forms and for AFC, and the segmented run on them the
-    whole run's."""
+    one-device results bit for bit: S1 in the component form by default; AFC in the default
+    engine, and the segmented run on three devices against the whole run, with ``-m slow``."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    r = subprocess.run([sys.executable, "-c", _SHARDED], capture_output=True, text=True, timeout=600, env=env)
+    r = subprocess.run([sys.executable, "-c", _SHARDED, cases], capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-3000:]
 
 

@@ -90,7 +90,9 @@ def test_selected_metrics_equal_a_full_run_bit_for_bit(engine, scen):
     np.testing.assert_array_equal(sel.final.q, full.final.q)
 
 
-@pytest.mark.parametrize("engine", ["reference", "components"])
+# the component form: slow, for the suite's time budget (its selection is held bit for bit to a
+# full run above; the accumulators are the same code in both forms)
+@pytest.mark.parametrize("engine", ["reference", pytest.param("components", marks=pytest.mark.slow)])
 def test_unselected_metrics_are_left_out_of_the_compiled_step(engine):
     """The arithmetic only unselected metrics need is gone from the program that returns the
     carry (a time segment: XLA cannot drop accumulators it must return), fewer operations and

@@ -80,6 +80,8 @@ def test_same_seed_same_summary_whatever_the_chunk_size_and_device_count(tmp_pat
     assert set(s["controllers"]) == {"smobc_task", "pd"} and s["n_samples"] == 6
 
 
+@pytest.mark.slow  # a whole robustness run against the nominal one; the default run holds zero impairments
+# to the unimpaired step bit for bit (test_channel.py) and the study's plumbing (the report test below)
 def test_zero_impairments_reproduce_the_nominal_simulation_exactly(tmp_path):
     text = SMALL.replace("[config]\nhorizon = 0.4", "[config]\nhorizon = 0.4\nchannel = true\nmax_delay = 0.01\nsensors = true")
     text = text.split("[[axes]]\npath = \"imp.delay[0]\"")[0]  # only rel_H is sampled; every impairment is zero
@@ -145,6 +147,7 @@ def test_report_is_self_contained_and_a_sample_can_be_rerun(tmp_path):
     for needle in ("95 % CI (Wilson)", "What drives failure", "Worst settings", "smobc_task vs pd"):
         assert needle in md
     s = json.loads((out / "summary.json").read_text())
+    assert s["verify"]["n_checked"] >= 1  # the CLI checks 2 % of the samples at dt / 2 by default
     w = s["controllers"]["pd"]["worst"][0]
     assert set(w) >= {"sample", "status", "t_settle_s", "rel_H", "delay_lr_s", "loss_rl"}
     r = subprocess.run([sys.executable, "-m", "smojax.cli", "robustness", path, "--out", str(out), "--rerun", str(w["sample"])],

@@ -57,6 +57,7 @@ def test_coarse_step_near_the_stability_limit_asks_to_refine(tmp_path):
     assert "NOT fine enough" in (tmp_path / "o" / "verify.md").read_text()
 
 
+@pytest.mark.slow  # a study of a shipped file (the README's verdict); the verdicts' logic stays in the default run
 def test_shipped_quickstart_at_its_step_is_fine_enough(tmp_path):
     r = _cli("sweep", os.path.join(ROOT, "sweeps", "quickstart.toml"), "--out", str(tmp_path / "q"), "--verify", "0.1",
              "--quiet", "--no-plot")
