@@ -26,6 +26,44 @@ def save(fig, path, dpi: int = 110) -> None:
     plt.close(fig)
 
 
+MAX_POINTS = 4000  # per trajectory line; an axes here is at most ~1000 pixels wide
+
+
+def envelope(t, y, max_points: int | None = None):
+    """The points of a long line that its picture needs: per bucket of samples, the smallest
+    and the largest value in time order (so a chattering signal keeps its band), plus both ends.
+
+    Args:
+      t: times, shape (T,).
+      y: values, shape (T,); NaN stays NaN (a gap).
+      max_points: lines with at most this many samples are returned as they are (default
+        :data:`MAX_POINTS`).
+
+    Returns:
+      ``(t, y)`` with at most ``max_points + 2`` samples, a subsequence of the input.
+    """
+    t, y = np.asarray(t), np.asarray(y)
+    n = len(t)
+    max_points = MAX_POINTS if max_points is None else max_points
+    if n <= max_points:
+        return t, y
+    buckets = max_points // 2
+    width = -(-n // buckets)
+    pad = buckets * width - n
+    lo = np.concatenate([np.where(np.isnan(y), np.inf, y), np.full(pad, np.inf)]).reshape(buckets, width)
+    hi = np.concatenate([np.where(np.isnan(y), -np.inf, y), np.full(pad, -np.inf)]).reshape(buckets, width)
+    start = np.arange(buckets) * width
+    a, b = start + lo.argmin(axis=1), start + hi.argmax(axis=1)
+    idx = np.concatenate([[0], np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).ravel(), [n - 1]])
+    idx = idx[idx < n]
+    return t[idx], y[idx]
+
+
+def _line(plot, t, y, *args, **kwargs):
+    """``plot(t, y, ...)`` (an axes' ``plot`` or ``semilogy``) with the line's :func:`envelope`."""
+    return plot(*envelope(t, y), *args, **kwargs)
+
+
 def _shade_force(ax, tr):
     if "f_ext" not in tr:
         return
@@ -44,18 +82,18 @@ def fig_joint(tr) -> plt.Figure:
     t = tr["t"]
     for j in range(2):
         for r in range(2):
-            ax[0, j].plot(t, tr["q"][:, r, j], color=COLORS[r], label=f"{ROBOTS[r]} $q_{{{j + 1}}}$")
+            _line(ax[0, j].plot, t, tr["q"][:, r, j], color=COLORS[r], label=f"{ROBOTS[r]} $q_{{{j + 1}}}$")
         ax[0, j].set_ylabel(f"joint {j + 1} [rad]")
         ax[0, j].set_title(f"({'ab'[j]}) joint {j + 1} position")
         ax[0, j].legend()
     for j in range(2):
-        ax[1, 0].plot(t, tr["e"][:, 0, j], label=f"$e_{{a,{j + 1}}}$")
+        _line(ax[1, 0].plot, t, tr["e"][:, 0, j], label=f"$e_{{a,{j + 1}}}$")
     ax[1, 0].set_ylabel("$e_a = q_b - q_a$ [rad]")
     ax[1, 0].set_title("(c) position errors")
     ax[1, 0].legend()
     for r in range(2):
         for j in range(2):
-            ax[1, 1].plot(t, tr["qd"][:, r, j], color=COLORS[r], ls=("-", "--")[j], label=f"{ROBOTS[r]} $\\dot q_{{{j + 1}}}$")
+            _line(ax[1, 1].plot, t, tr["qd"][:, r, j], color=COLORS[r], ls=("-", "--")[j], label=f"{ROBOTS[r]} $\\dot q_{{{j + 1}}}$")
     ax[1, 1].set_ylabel("velocity [rad/s]")
     ax[1, 1].set_title("(d) velocities")
     ax[1, 1].legend(fontsize=8)
@@ -74,8 +112,8 @@ def fig_observer(tr, t_max: float | None = None, title: str = "") -> plt.Figure:
     for r in range(2):
         for j in range(2):
             a = ax[r, j]
-            a.plot(t[sel], theta[sel, r, j], color="k", lw=2, label=r"$\Theta$")
-            a.plot(t[sel], tr["theta_r"][sel, r, j], color=COLORS[r], ls="--", label=r"$\Theta_r$")
+            _line(a.plot, t[sel], theta[sel, r, j], color="k", lw=2, label=r"$\Theta$")
+            _line(a.plot, t[sel], tr["theta_r"][sel, r, j], color=COLORS[r], ls="--", label=r"$\Theta_r$")
             a.set_title(f"{ROBOTS[r]}, joint {j + 1}")
             a.set_ylabel("[N m]")
             a.legend()
@@ -92,7 +130,7 @@ def fig_observer_error(tr, t_min: float = 1.0) -> plt.Figure:
     sel = t >= t_min
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for j in range(2):
-        ax.plot(t[sel], tr["theta_err"][sel, 0, j], label=f"joint {j + 1}")
+        _line(ax.plot, t[sel], tr["theta_err"][sel, 0, j], label=f"joint {j + 1}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\Theta_{e,a}$ [N m]")
     ax.set_title(f"local observer estimation error, t >= {t_min:g} s")
@@ -107,18 +145,18 @@ def fig_task(tr, t_zoom: float = 3.0) -> plt.Figure:
     fig, ax = plt.subplots(1, 4, figsize=(18, 4))
     for c, name in enumerate("XY"):
         for r in range(2):
-            ax[c].plot(t, tr["x"][:, r, c], color=COLORS[r], label=ROBOTS[r])
+            _line(ax[c].plot, t, tr["x"][:, r, c], color=COLORS[r], label=ROBOTS[r])
         ax[c].set_ylabel(f"{name} [m]")
         ax[c].set_title(f"({'ab'[c]}) position on {name}-axis")
         ax[c].legend()
     for c in range(2):
-        ax[2].plot(t, tr["eps"][:, 0, c] * 1e3, label=f"$\\varepsilon_{{a,{'xy'[c]}}}$")
+        _line(ax[2].plot, t, tr["eps"][:, 0, c] * 1e3, label=f"$\\varepsilon_{{a,{'xy'[c]}}}$")
     ax[2].set_ylabel(r"$\varepsilon_a = X_b - X_a$ [mm]")
     ax[2].set_title("(c) position errors")
     ax[2].legend()
     late = t >= t_zoom
     for c in range(2):
-        ax[3].plot(t[late], tr["eps"][late, 0, c] * 1e3, label=f"$\\varepsilon_{{a,{'xy'[c]}}}$")
+        _line(ax[3].plot, t[late], tr["eps"][late, 0, c] * 1e3, label=f"$\\varepsilon_{{a,{'xy'[c]}}}$")
     ax[3].set_ylabel(r"$\varepsilon_a$ [mm]")
     ax[3].set_title(f"(d) position errors, t >= {t_zoom:g} s")
     for a in ax:
@@ -139,7 +177,7 @@ def fig_kinematic_observer(tr, t_detail: float = 0.5, t_steady: float = 5.0) -> 
     ):
         for r in range(2):
             for c in range(2):
-                a.plot(t[sel], tr["xtilde"][sel, r, c] * 1e3, color=COLORS[r], ls=("-", "--")[c],
+                _line(a.plot, t[sel], tr["xtilde"][sel, r, c] * 1e3, color=COLORS[r], ls=("-", "--")[c],
                        label=f"{ROBOTS[r]} {'xy'[c]}")
         a.set_title(title)
         a.set_xlabel("t [s]")
@@ -168,12 +206,12 @@ def fig_scenarios(runs: dict, log: bool = False, band_mm: float = 1.0) -> plt.Fi
                 a.set_visible(False)
                 continue
             if log:
-                a.semilogy(tr["t"], np.linalg.norm(tr["eps"][:, 0], axis=-1) * 1e3, label=r"$|\varepsilon_a|$")
+                _line(a.semilogy, tr["t"], np.linalg.norm(tr["eps"][:, 0], axis=-1) * 1e3, label=r"$|\varepsilon_a|$")
                 a.axhline(band_mm, color="0.5", ls="--", label=f"{band_mm:g} mm band")
                 a.set_ylim(1e-5, 2e3)
             else:
                 for k in range(2):
-                    a.plot(tr["t"], tr["eps"][:, 0, k] * 1e3, label=f"$\\varepsilon_{{{'xy'[k]}}}$")
+                    _line(a.plot, tr["t"], tr["eps"][:, 0, k] * 1e3, label=f"$\\varepsilon_{{{'xy'[k]}}}$")
             a.set_title(f"{c}, {s.upper()}")
             a.set_xlabel("t [s]")
             a.set_ylabel("position error [mm]")
@@ -337,9 +375,9 @@ def fig_before_after(before: dict, after: dict, space: str = "joint") -> plt.Fig
             err, unit = np.linalg.norm(tr["e"][:, 0], axis=-1), "|e_a| [rad]"
         else:
             err, unit = 1e3 * np.linalg.norm(tr["eps"][:, 0], axis=-1), "|eps_a| [mm]"
-        ax[0].semilogy(tr["t"], np.maximum(err, 1e-12), style, label=name)
+        _line(ax[0].semilogy, tr["t"], np.maximum(err, 1e-12), style, label=name)
         for i, c in enumerate(COLORS):
-            ax[1].plot(tr["t"], tr["tau"][:, i, 0], style, color=c, lw=1,
+            _line(ax[1].plot, tr["t"], tr["tau"][:, i, 0], style, color=c, lw=1,
                        label=f"{name}: {ROBOTS[i]} joint 1")
     ax[0].set_xlabel("t [s]")
     ax[0].set_ylabel(unit)
@@ -430,7 +468,7 @@ def fig_rerun(trajs: dict, space: str, sample: int) -> plt.Figure:
             err, unit = np.linalg.norm(tr["e"][:, 0], axis=-1), "|e_a| [rad]"
         else:
             err, unit = 1e3 * np.linalg.norm(tr["eps"][:, 0], axis=-1), "|eps_a| [mm]"
-        ax.semilogy(tr["t"], np.maximum(err, 1e-12), label=f"{c} (status {tr['status']})")
+        _line(ax.semilogy, tr["t"], np.maximum(err, 1e-12), label=f"{c} (status {tr['status']})")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(unit)
     ax.set_title(f"sample {sample}")
