@@ -27,6 +27,7 @@ first variant):
 * ``build``: where building a program goes: tracing (unbatched, one ``vmap``, the rows' two),
   lowering and XLA's compilation with rows and on one axis, and one traced operation's cost;
 * ``optlevel``: XLA's backend (LLVM) optimisation levels 3 to 0: compile time and rate;
+* ``simulate``: ``simulate``'s eager per-leaf batch of two against two small jitted helpers;
 * ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
   devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
 
@@ -385,9 +386,42 @@ def part_optlevel(rounds):
         _print(f"optlevel {engine}, rate B=1024", _race(compiled, (bp,), 1024 * n, rounds))
 
 
+def part_simulate(rounds):
+    """``simulate``'s batch of two made and taken apart by one eager operation per leaf (as it
+    is) against two small jitted functions: the first and a second call of seven configurations
+    whose programs are compiled beforehand, the two ways alternated (``rounds`` is not used)."""
+    from smojax.engine import simulate as S
+
+    def eager(p, cfg):
+        out = S.compile(cfg, True)(S.broadcast_params(p, S.SINGLE_AS_BATCH))
+        return jax.tree_util.tree_map(lambda x: x[0], out)
+
+    as_batch = jax.jit(lambda p: S.broadcast_params(p, S.SINGLE_AS_BATCH))
+    first_row = jax.jit(lambda out: jax.tree_util.tree_map(lambda x: x[0], out))
+
+    def jitted(p, cfg):
+        return first_row(S.compile(cfg, True)(as_batch(p)))
+
+    ways = {"eager (as it is)": eager, "jitted helpers": jitted}
+    first, second = dict.fromkeys(ways, 0.0), dict.fromkeys(ways, 0.0)
+    cases = [("s1", {}), ("joint", {}), ("joint", dict(horizon=0.2, save_every=10)), ("s2", dict(horizon=0.15)),
+             ("task", dict(save_every=5)), ("joint", dict(controller="nac")), ("s1", dict(controller="pd"))]
+    for k, (name, kw) in enumerate(cases):
+        p, cfg = scenario(name, **{"horizon": 0.1, **kw})
+        jax.block_until_ready(S.compile(cfg, True)(S.broadcast_params(p, S.SINGLE_AS_BATCH)))
+        for way in (list(ways) if k % 2 else list(ways)[::-1]):
+            for acc in (first, second):
+                acc[way] += _timed(lambda: jax.block_until_ready(ways[way](p, cfg)))
+        a, b = (jax.tree_util.tree_leaves(f(p, cfg)) for f in ways.values())
+        assert all(np.asarray(x).tobytes() == np.asarray(y).tobytes() for x, y in zip(a, b))
+    for way in ways:
+        print(f"simulate, {way}: first calls {first[way]:.3f} s, second calls {second[way]:.3f} s "
+              f"(seven configurations)", flush=True)
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "options": part_options, "rates": part_rates,
          "bits": part_bits, "segments": part_segments, "metrics": part_metrics, "devices": part_devices,
-         "build": part_build, "optlevel": part_optlevel}
+         "build": part_build, "optlevel": part_optlevel, "simulate": part_simulate}
 
 
 def main():
