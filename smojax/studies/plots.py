@@ -47,7 +47,7 @@ def envelope(t, y, max_points: int | None = None):
     max_points = MAX_POINTS if max_points is None else max_points
     if n <= max_points:
         return t, y
-    buckets = max_points // 2
+    buckets = max(1, max_points // 2)
     width = -(-n // buckets)
     pad = buckets * width - n
     lo = np.concatenate([np.where(np.isnan(y), np.inf, y), np.full(pad, np.inf)]).reshape(buckets, width)
@@ -55,7 +55,7 @@ def envelope(t, y, max_points: int | None = None):
     start = np.arange(buckets) * width
     a, b = start + lo.argmin(axis=1), start + hi.argmax(axis=1)
     idx = np.concatenate([[0], np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).ravel(), [n - 1]])
-    idx = idx[idx < n]
+    idx = idx[idx < n]  # never a padding place: a bucket's first sample wins every tie
     return t[idx], y[idx]
 
 
