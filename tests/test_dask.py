@@ -57,18 +57,20 @@ def _wait_for(pred, timeout_s, what):
         time.sleep(0.1)
 
 
-@pytest.fixture
-def sweep_file(tmp_path):
-    f = tmp_path / "s.toml"
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory):
+    f = tmp_path_factory.mktemp("sweep") / "s.toml"
     f.write_text(SWEEP.format(horizon=1.5))
     return f
 
 
-@pytest.fixture
-def local_run(tmp_path, sweep_file):
-    r = _cli("sweep", str(sweep_file), "--out", str(tmp_path / "local"), "--chunk-size", "2", "--quiet", "--no-plot")
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory, sweep_file):
+    """The local executor's results, which every Dask route must equal (one run for the module)."""
+    out = tmp_path_factory.mktemp("local") / "local"
+    r = _cli("sweep", str(sweep_file), "--out", str(out), "--chunk-size", "2", "--quiet", "--no-plot")
     assert r.returncode == 0, r.stderr
-    return open_results(str(tmp_path / "local"))
+    return open_results(str(out))
 
 
 def test_scheduler_and_workers_survive_a_killed_worker(tmp_path, sweep_file, local_run):
