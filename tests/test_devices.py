@@ -100,10 +100,23 @@ from smojax.engine.simulate import compile as compile_run, compile_segmented, sh
 
 cases = {"s1": ("s1", "components", "smobc_task"),
          "afc": ("joint", "reference", "afc"),  # AFC: a division XLA once rewrote per device count
-         "segmented": ("s1", "components", "smobc_task")}  # and then the segmented run
+         "segmented": ("s1", "components", "smobc_task")}  # the segmented run against the whole run
 for name in sys.argv[1].split(","):
     scen, engine, ctrl = cases[name]
     p, cfg = scenario(scen, horizon=0.1, engine=engine, controller=ctrl)
+    if name == "segmented":
+        six = broadcast_params(p, 6)
+        devs = tuple(jax.devices())
+        x = shard(six, devs)
+        assert len(x.init.q0.sharding.device_set) == 3
+        seg = compile_segmented(cfg, True, devices=devs)
+        c = seg.start(x)
+        for _ in range(seg.n_segments):
+            c = seg.advance(x, c)
+        whole, parts = compile_run(cfg, True, devs)(x), seg.finish(c)
+        for a, b in zip(jax.tree_util.tree_leaves(whole.metrics), jax.tree_util.tree_leaves(parts.metrics)):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), name
+        continue
     bp = broadcast_params(p, 5)
     q0 = np.asarray(bp.init.q0).copy()
     q0[:, 0, 0] += np.arange(5) * 1e-3
@@ -112,20 +125,7 @@ for name in sys.argv[1].split(","):
     three = simulate_batch(bp, cfg, devices="all")  # 5 settings padded to 2 per device
     assert len(jax.tree_util.tree_leaves(three)[0]) == 5
     for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(three)):
-        assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), engine
-    if name != "segmented":
-        continue
-    six = broadcast_params(p, 6)  # the segmented run over the devices equals the whole run
-    devs = tuple(jax.devices())
-    x = shard(six, devs)
-    assert len(x.init.q0.sharding.device_set) == 3
-    seg = compile_segmented(cfg, True, devices=devs)
-    c = seg.start(x)
-    for _ in range(seg.n_segments):
-        c = seg.advance(x, c)
-    whole, parts = compile_run(cfg, True, devs)(x), seg.finish(c)
-    for a, b in zip(jax.tree_util.tree_leaves(whole.metrics), jax.tree_util.tree_leaves(parts.metrics)):
-        assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), engine
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), name
 print("ok")
 """
 
