@@ -44,6 +44,28 @@ def test_algebra_matches_numpy():
     assert isinstance(jnp.asarray(2.0) * V, Vec2) and isinstance(jnp.asarray(2.0) * MA, Mat2)
 
 
+def test_a_materialisation_point_traces_its_stage_once_and_returns_its_values():
+    traced = []
+
+    def stage(x):
+        traced.append(1)
+        return {"a": jnp.sin(x) * 2.0, "b": (x > 0.5, jnp.arange(3.0) * x)}
+
+    def f(x, i):
+        return comp._materialize(lambda: stage(x), i >= 0)
+
+    x = jnp.asarray(0.7)
+    got = jax.jit(f)(x, jnp.int32(3))
+    assert len(traced) == 1  # the zero branch's types come from the same trace
+    want = stage(x)
+    for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert g.dtype == w.dtype and g.shape == w.shape
+        np.testing.assert_array_equal(g, w)
+    # under grad the stage's derivative flows through the conditional
+    d = jax.grad(lambda x: f(x, jnp.int32(0))["a"])(x)
+    np.testing.assert_allclose(d, 2.0 * np.cos(0.7), rtol=1e-15)
+
+
 def _params(cfg: SimConfig):
     """Task-scenario parameters with every term switched on (plant errors, wall contact, noise)."""
     p, _ = smojax.scenario("task")

@@ -272,12 +272,19 @@ def _materialize(fn, token):
     docs/performance.md). ``lax.optimization_barrier`` does not stop that fusion on the CPU.
     The computation sits inside the branch, not in front of an identity branch, so that its
     results are written once into the conditional's buffers instead of being copied there leaf
-    by leaf.
+    by leaf. ``fn`` is traced once: the zero branch needs its output types, and the taken
+    branch evaluates the traced jaxpr again instead of tracing ``fn`` a second time (the same
+    program; a second trace of the vector field took a fifth of lowering S1's batched program).
     """
     if token is None:
         return fn()
-    shapes = jax.eval_shape(fn)
-    return jax.lax.cond(token, fn, lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes))
+    closed, shapes = jax.make_jaxpr(fn, return_shape=True)()
+    leaves, tree = jax.tree_util.tree_flatten(shapes)
+    return jax.lax.cond(
+        token,
+        lambda: jax.tree_util.tree_unflatten(tree, jax.core.eval_jaxpr(closed.jaxpr, closed.consts)),
+        lambda: jax.tree_util.tree_unflatten(tree, [jnp.zeros(s.shape, s.dtype) for s in leaves]),
+    )
 
 
 class Exo(NamedTuple):
