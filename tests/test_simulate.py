@@ -77,6 +77,24 @@ def test_leaves_written_weakly_typed_share_the_compiled_program():
     assert float(r1.metrics.eps_final_mm) != float(r2.metrics.eps_final_mm)  # two settings, not one
 
 
+@pytest.mark.parametrize("save_every", [None, 1, 5])
+def test_a_run_traces_the_step_once(monkeypatch, save_every):
+    """The step's Python runs once per program, with or without a trajectory (its record's
+    types come from the same trace the loop runs)."""
+    from smojax.engine import simulate as sim
+
+    eng, calls = sim._ENGINES["reference"], []
+
+    def make_step(p, cfg):
+        step = eng.make_step(p, cfg)
+        return lambda c, i: (calls.append(i), step(c, i))[1]
+
+    monkeypatch.setitem(sim._ENGINES, "reference", eng._replace(make_step=make_step))
+    p, cfg = scenario("s1", horizon=0.02, save_every=save_every)
+    jax.make_jaxpr(lambda q: sim.run(q, cfg))(p)
+    assert len(calls) == 1
+
+
 @pytest.mark.parametrize("engine", ["reference", "components"])
 def test_failing_setting_does_not_leak_into_the_batch(engine):
     p, cfg = scenario("joint", horizon=0.5, engine=engine)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from smojax._types import Array, cast_tree, resolve_dtype, strong_floats
 from smojax.engine import codegen, components, rows, step as reference
+from smojax.engine._tracing import traced_once
 from smojax.engine.metrics import Metrics, finalize
 from smojax.engine.metrics import init as metrics_init
 from smojax.engine.metrics import init_c as metrics_init_c
@@ -155,16 +156,21 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
             raise ValueError("run: remat=True needs SimConfig.save_every = None (no trajectory)")
 
         def block(c, _):
+            # The step traced once: its record's types give the recorder's initial value, and
+            # the inner loop evaluates the same jaxpr (a second trace of the step cost as much
+            # as the first).
+            idx = jnp.arange(k)  # the inner loop's step indices (the default integer type)
+            step_once, (_, rec_shapes) = traced_once(step, c, jax.ShapeDtypeStruct((), idx.dtype))
+
             def inner(ci, i):
                 c2, rec = ci
-                c3, out = step(c2, i)
+                c3, out = step_once(c2, i)
                 rec = jax.tree_util.tree_map(lambda r, o: jnp.where(i == 0, o, r), rec, out)
                 return (c3, rec), None
 
-            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
-                                          jax.eval_shape(lambda: step(c, jnp.zeros((), jnp.int32))[1]))
+            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), rec_shapes)
             rec0 = _per_setting(rec0, jax.tree_util.tree_leaves(c[1])[0])
-            (c, rec), _ = jax.lax.scan(inner, (c, rec0), jnp.arange(k))
+            (c, rec), _ = jax.lax.scan(inner, (c, rec0), idx)
             return c, rec
 
         if k == 1:  # every step: the body itself (a one-step inner loop would be inlined and fused differently)
