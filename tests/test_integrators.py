@@ -53,3 +53,20 @@ def test_semi_implicit_is_stable_where_explicit_schemes_are_not():
     assert res["semi_implicit"][0] == 0 and res["semi_implicit"][1] < 1e-3
     for integ in ("euler", "rk4"):
         assert res[integ][0] != 0 or res[integ][1] > 1e-3, res
+
+
+@pytest.mark.parametrize("engine", ["reference", "components"])
+def test_rk4_traces_its_vector_field_once(monkeypatch, engine):
+    """The four stages evaluate one trace of the vector field (the compiled program is the same;
+    building it is not four traces of the vector field's Python)."""
+    import jax
+
+    from smojax.engine import components, step
+    from smojax.engine.simulate import run
+
+    mod = step if engine == "reference" else components
+    calls, vf = [], mod.vector_field
+    monkeypatch.setattr(mod, "vector_field", lambda *a, **k: (calls.append(1), vf(*a, **k))[1])
+    p, cfg = scenario("joint", horizon=0.002, dt=1e-4, integrator="rk4", engine=engine)
+    jax.make_jaxpr(lambda q: run(q, cfg))(p)
+    assert len(calls) == 1

@@ -14,6 +14,7 @@ from __future__ import annotations
 import jax
 
 from smojax._algebra import identity_plus
+from smojax.engine._tracing import traced_once
 
 
 def full_derivative(x, dx, st, adds: bool):
@@ -42,6 +43,7 @@ def rk4(vf, t, x, kn, dt, adds: bool, known=None):
         dx, st, diag = vf(tt, xx, kk)
         return full_derivative(xx, dx, st, adds), diag
 
+    f, _ = traced_once(f, t, x, kn)  # four stages, one trace of the vector field
     k1, diag = f(t, x, kn)
     x2 = _axpy(0.5 * dt, k1, x)
     k2, _ = f(t + 0.5 * dt, x2, known(t + 0.5 * dt, x2))

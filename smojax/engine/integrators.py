@@ -23,6 +23,7 @@ import jax.numpy as jnp
 
 from smojax._math import solve2
 from smojax.controllers._common import matvec
+from smojax.engine._tracing import traced_once
 from smojax.engine.state import Diagnostics, State, Stiff
 
 VectorField = Callable[[object, State], tuple[State, Stiff, Diagnostics]]
@@ -55,6 +56,7 @@ def rk4(vf: VectorField, t, x: State, dt) -> tuple[State, Diagnostics]:
         dx, st, diag = vf(tt, xx)
         return full_derivative(xx, dx, st), diag
 
+    f, _ = traced_once(f, t, x)  # four stages, one trace of the vector field
     k1, diag = f(t, x)
     k2, _ = f(t + 0.5 * dt, _axpy(0.5 * dt, k1, x))
     k3, _ = f(t + 0.5 * dt, _axpy(0.5 * dt, k2, x))
