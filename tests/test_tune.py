@@ -5,10 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from smojax import scenario
+from smojax import scenario, set_leaf
 from smojax.engine.gradients import Trainable, apply, initial_u, make_loss, optimise, value_and_grad
 
 SMOOTH = {"iae_task_mm_s": 1.0, "t_out_smooth_s": 10.0, "tv_smooth_Nm": 1e-4}
+LAM_BLEND = 0.5  # [m]: S1's task errors are 0.96-1.1 m along x, 0.17 m along y in 0.15 s: y inside the blend
 
 
 def _fd(loss, u, h=1e-5):
@@ -20,13 +21,15 @@ def _fd(loss, u, h=1e-5):
     return g
 
 
-def _fd_check(trainables, modes, integrator="euler", dt=1e-4):
+def _fd_check(trainables, modes, integrator="euler", dt=1e-4, leaves=None):
     # an explicit scheme at a small step: the semi-implicit scheme's frozen power gains make the
     # discrete map rough at chi ~ 0 (see docs/tuning.md), the explicit schemes keep it smooth.
     # Euler by default: its program compiles in a third of RK4's time, and what is checked,
     # the derivative of the discrete map, does not depend on the scheme's order
     p, cfg = scenario("s1", horizon=0.15, integrator=integrator, dt=dt)
     p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
+    for path, value in (leaves or {}).items():
+        p = set_leaf(p, path, jnp.asarray(value))
     loss = jax.jit(make_loss(p, cfg, trainables, SMOOTH))
     u = initial_u(p, trainables)
     fd = _fd(loss, u)
@@ -50,18 +53,19 @@ def test_gradient_equals_central_finite_differences_in_both_modes():
     "trainable",
     [
         Trainable("task.k4c"),  # a gain
-        # lambda of Phi: Phi(x) = [x]^sigma for |x| >= lambda does not depend on it, and S1's
-        # task errors stay outside the blend in this 0.15 s run, so the loss does not either
-        # (central differences exactly 0, which the check's first assertion refuses)
-        pytest.param(Trainable("task.lam"), marks=pytest.mark.xfail(
-            strict=True, reason="the 0.15 s S1 run never enters Phi's blend: d loss / d lambda = 0")),
+        Trainable("task.lam"),  # lambda of Phi, with an error inside its blend (LAM_BLEND)
         Trainable("kobs.k4", index=(1,)),  # one robot's entry
     ],
     ids=lambda t: f"{t.leaf}{list(t.index) or ''}:{t.transform}",
 )
 def test_gradient_equals_central_finite_differences_for_more_leaves(trainable):
-    # the log transform on three more leaves, one at a time, through RK4's four stages
-    _fd_check((trainable,), ("forward",), integrator="rk4", dt=2e-4)
+    # the log transform on three more leaves, one at a time, through RK4's four stages.
+    # Phi(x) = [x]^sigma for |x| >= lambda does not depend on lambda, and at the default
+    # lambda = 1 cm S1's task errors stay outside the blend in this 0.15 s run (central
+    # differences exactly 0, which the check's first assertion refuses): lambda = LAM_BLEND
+    # puts the y error inside it
+    leaves = {"task.lam": LAM_BLEND} if trainable.leaf == "task.lam" else None
+    _fd_check((trainable,), ("forward",), integrator="rk4", dt=2e-4, leaves=leaves)
 
 
 def test_reparameterisation_round_trip_and_bounds():
