@@ -11,6 +11,8 @@ other's) and reports
   the compiled ``value_and_grad`` (what the device must hold), and
 * ``peak_rss_bytes``: the process's peak resident set (everything: the Python
   interpreter, JAX, the compiled code and the buffers),
+* ``compile_s`` (lowering and XLA's compilation) and the compiled program's size
+  (``hlo_lines``, ``hlo_loops``: its lines of HLO text and its while loops),
 
 for forward mode (``jax.jacfwd``, three trainables: no tape) and reverse mode
 (``jax.grad`` through the segment-checkpointed scan of :mod:`smojax.engine.gradients`, tape
@@ -53,6 +55,8 @@ out = {"mode": mode, "settings": S, "horizon_s": horizon, "dt": cfg.dt, "integra
        "steps": cfg.n_steps, "compile_s": t_compile,
        "xla_temp_bytes": int(ma.temp_size_in_bytes), "xla_arg_bytes": int(ma.argument_size_in_bytes),
        "xla_out_bytes": int(ma.output_size_in_bytes)}
+hlo = comp.as_text()  # the program's size: its lines of HLO and its loops (one per scan, forward or backward)
+out["hlo_lines"], out["hlo_loops"] = hlo.count("\n"), hlo.count(" while(")
 if run:
     t0 = time.perf_counter()
     val, g = comp(u)
@@ -84,14 +88,15 @@ def main():
     if not a.no_remat_too:
         rows.append(measure("reverse_no_remat", a.settings, a.horizon, False))
     gib = 2.0**30
-    print(f"{'mode':>18} {'XLA total [GiB]':>16} {'peak RSS [GiB]':>15} {'compile [s]':>12} {'run [s]':>8}")
+    print(f"{'mode':>18} {'XLA total [GiB]':>16} {'peak RSS [GiB]':>15} {'compile [s]':>12} {'run [s]':>8} {'HLO lines':>10} {'loops':>6}")
     for r in rows:
         if "error" in r:
             print(f"{r['mode']:>18} failed: {r['error'].splitlines()[-1] if r['error'] else ''}")
             continue
         xla = (r["xla_temp_bytes"] + r["xla_arg_bytes"] + r["xla_out_bytes"]) / gib
         rss = r.get("peak_rss_bytes", float("nan")) / gib
-        print(f"{r['mode']:>18} {xla:16.3f} {rss:15.3f} {r['compile_s']:12.1f} {r.get('run_s', float('nan')):8.1f}")
+        print(f"{r['mode']:>18} {xla:16.3f} {rss:15.3f} {r['compile_s']:12.1f} {r.get('run_s', float('nan')):8.1f}"
+              f" {r.get('hlo_lines', 0):10d} {r.get('hlo_loops', 0):6d}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=2)

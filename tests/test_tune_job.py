@@ -18,6 +18,7 @@ from smojax.engine import gradients as tune
 from smojax.studies import tuning as tune_job
 from smojax.studies.files import ConfigError
 from smojax.engine.metrics import Metrics
+from smojax.engine.simulate import _segmentation, scan_checkpointed
 
 ROOT = os.path.dirname(os.path.dirname(__file__))
 
@@ -62,8 +63,44 @@ def _write(tmp_path, text, name="t.toml"):
     return str(p)
 
 
+@pytest.mark.parametrize("n", [1, 7, 97, 250, 251, 20000, 20011])
+def test_segments_cover_the_horizon_without_a_remainder_where_a_divisor_allows(n):
+    seg, outer, rest = _segmentation(n)
+    assert seg * outer + rest == n and 0 <= rest < seg
+    root = n ** 0.5
+    near = [d for d in range(1, n + 1) if n % d == 0 and root / 2 <= d <= 2 * root]
+    assert (rest == 0) == bool(near)  # a remainder loop only where no divisor is within 2x of sqrt(n)
+    assert seg + outer <= 2.5 * root + 1  # the tape stays O(sqrt(n))
+    if any(d <= root for d in near):
+        assert seg <= root  # the shorter segment (the tape is mostly a segment's step residuals)
+
+
+@pytest.mark.parametrize("indexed", [False, True])
+@pytest.mark.parametrize("n", [7, 12, 97])  # remainder, even segments, a prime
+def test_scan_checkpointed_equals_the_plain_scan_for_any_step_count(n, indexed):
+    seg = _segmentation(n)[0]
+
+    def body(c, i):
+        k, x = c
+        if indexed:  # the index within the segment
+            x = x + jnp.where(k % seg == i, 1e-3 * i.astype(x.dtype), jnp.nan)
+        return (k + 1, x + 0.05 * jnp.sin(x) * x[::-1]), None
+
+    def plain(x):
+        return jax.lax.scan(body, (jnp.int32(0), x), jnp.arange(n, dtype=jnp.int32) % seg if indexed else None, length=n)[0][1].sum()
+
+    def ckpt(x):
+        return scan_checkpointed(body, (jnp.int32(0), x), n, indexed)[1].sum()
+
+    x0 = jnp.asarray([0.3, -1.2])
+    (v1, g1), (v2, g2) = jax.value_and_grad(plain)(x0), jax.value_and_grad(ckpt)(x0)
+    assert float(v1) != float(jnp.sum(x0))  # the loop moved the state
+    np.testing.assert_allclose(float(v2), float(v1), rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(g2), np.asarray(g1), rtol=1e-13)
+
+
 def test_checkpointed_scan_equals_the_plain_scan_in_value_and_gradient():
-    p, cfg = scenario("s1", horizon=0.05, dt=2e-4)  # 250 steps: segments of 16 + a remainder
+    p, cfg = scenario("s1", horizon=0.05, dt=2e-4)  # 250 steps: 25 segments of 10 (a remainder: above)
     ts = (tune.Trainable("task.k5"),)
     u = jnp.asarray(tune.initial_u(p, ts))
     plain = tune.make_loss(p, cfg, ts, {"iae_task_mm_s": 1.0}, remat=False)

@@ -73,8 +73,28 @@ class SimResult(NamedTuple):
     traj: Trajectory | None
 
 
-def _segment(n: int) -> int:
-    return max(1, int(round(math.sqrt(n))))
+def _segmentation(n: int) -> tuple[int, int, int]:
+    """How :func:`scan_checkpointed` splits ``n`` steps: ``(segment, segments, rest)``.
+
+    Every segment is the same loop where a divisor of ``n`` allows: the segment length is the
+    largest divisor not above ``sqrt(n)`` if it is at least ``sqrt(n) / 2`` (the tape is mostly
+    the segment's per-step residuals, so the shorter side holds less), else the smallest
+    divisor up to ``2 sqrt(n)``. Otherwise ``round(sqrt(n))`` steps and a remainder of ``rest``.
+    A remainder is a second checkpointed loop, with its own backward pass, in the program:
+    S1's 256-setting reverse-mode loss of 20 000 steps compiled to 8 loops and 33 950 lines of
+    HLO with segments of 141 and a remainder of 119, to 5 loops and 18 742 lines with 160
+    segments of 125, and took 27.7-31.5 s to build against 17.4-20.5 s (docs/tuning.md). The
+    tape holds at most ``2.5 sqrt(n)`` entries.
+    """
+    root = math.sqrt(n)
+    below = max(d for d in range(1, math.isqrt(n) + 1) if n % d == 0)
+    if below >= root / 2:
+        return below, n // below, 0
+    above = n // below  # the smallest divisor >= sqrt(n)
+    if above <= 2 * root:
+        return above, below, 0
+    seg = max(1, int(round(root)))
+    return (seg,) + divmod(n, seg)
 
 
 def _steps(n: int, indexed: bool = True):
@@ -108,12 +128,14 @@ def _tie(carry):
 
 
 def scan_checkpointed(body, carry, n: int, indexed: bool = True):
-    """``lax.scan(body, carry, _steps(n))[0]`` with the reverse-mode tape kept at O(sqrt(n)) carries.
+    """``n`` steps of ``lax.scan(body, ...)``, the final carry, with the reverse-mode tape kept
+    at O(sqrt(n)) entries.
 
-    An outer scan over rematerialised (``jax.checkpoint``) inner scans of about ``sqrt(n)`` steps.
+    An outer scan over rematerialised (``jax.checkpoint``) inner scans of about ``sqrt(n)`` steps
+    (:func:`_segmentation`). With ``indexed``, ``body`` receives each step's index within its
+    segment (the component form reads only its sign).
     """
-    seg = _segment(n)
-    outer, rest = divmod(n, seg)
+    seg, outer, rest = _segmentation(n)
 
     @jax.checkpoint
     def block(c, _):
