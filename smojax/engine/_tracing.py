@@ -5,7 +5,8 @@ or a conditional (an initial value of the right shape, a never-taken zero branch
 ``jax.eval_shape`` followed by the call traces the function's Python twice; for the step or
 the vector field that is as much work as the first trace (docs/performance.md, "Building a
 program"). :func:`traced_once` traces it once and hands back a function that binds the
-traced operations again, in the same order, so the compiled program is the same.
+traced operations again, in the same order, so the compiled program is the same;
+:func:`zeros_of` builds the initial value from the output types it returns.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 
 
 def traced_once(fn: Callable, *args) -> tuple[Callable, Any]:
@@ -35,3 +37,8 @@ def traced_once(fn: Callable, *args) -> tuple[Callable, Any]:
         return jax.tree_util.tree_unflatten(out_tree, outs)
 
     return g, shapes
+
+
+def zeros_of(shapes):
+    """Zeros of the shapes and dtypes of a PyTree of ``jax.ShapeDtypeStruct`` leaves."""
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)

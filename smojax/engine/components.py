@@ -31,7 +31,7 @@ from smojax._algebra import Mat2, Vec2, vec, zeros_vec
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers.protocol import ComponentLaw, Measurements, Side, View
 from smojax.engine import cintegrators
-from smojax.engine._tracing import traced_once
+from smojax.engine._tracing import traced_once, zeros_of
 from smojax.engine.metrics import Acc
 from smojax.engine.metrics import update_c as metrics_update
 from smojax.engine.params import Params, SimConfig
@@ -280,7 +280,7 @@ def _materialize(fn, token):
     if token is None:
         return fn()
     taken, shapes = traced_once(fn)
-    return jax.lax.cond(token, taken, lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes))
+    return jax.lax.cond(token, taken, lambda: zeros_of(shapes))
 
 
 class Exo(NamedTuple):

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from smojax._types import Array, cast_tree, resolve_dtype, strong_floats
 from smojax.engine import codegen, components, rows, step as reference
-from smojax.engine._tracing import traced_once
+from smojax.engine._tracing import traced_once, zeros_of
 from smojax.engine.metrics import Metrics, finalize
 from smojax.engine.metrics import init as metrics_init
 from smojax.engine.metrics import init_c as metrics_init_c
@@ -190,7 +190,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
                 rec = jax.tree_util.tree_map(lambda r, o: jnp.where(i == 0, o, r), rec, out)
                 return (c3, rec), None
 
-            rec0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), rec_shapes)
+            rec0 = zeros_of(rec_shapes)
             rec0 = _per_setting(rec0, jax.tree_util.tree_leaves(c[1])[0])
             (c, rec), _ = jax.lax.scan(inner, (c, rec0), idx)
             return c, rec
