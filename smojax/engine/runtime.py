@@ -73,11 +73,15 @@ def default_cache_dir() -> str:
     return os.path.join(base, "smojax", "jax")
 
 
-def use_compile_cache(path: str | None = None, min_compile_s: float = 0.5) -> str:
+def use_compile_cache(path: str | None = None, min_compile_s: float = 0.0) -> str:
     """Keep compiled XLA programs in ``path`` (default :func:`default_cache_dir`) across runs.
 
     JAX keys every entry by the program, the JAX/jaxlib versions and the device, so one
-    directory serves several machines of different kinds without mixing them up.
+    directory serves several machines of different kinds without mixing them up. By default
+    every program is kept, the small ones too: building a scenario's parameters runs about 30
+    operations one by one, each its own program of 10-50 ms to compile, which a fresh process
+    otherwise compiles again every time (``smojax.scenario("s1")``: 1.3 s in a fresh process,
+    0.4 s with them read from the cache; docs/performance.md, "Each process's start").
 
     Args:
       path: the cache directory (created if needed).
