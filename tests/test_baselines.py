@@ -72,12 +72,15 @@ def test_nac_estimates_stay_bounded_over_60s():
 
 @pytest.mark.parametrize("controller,variant", [("nac", "default"), ("nac", "bias"), ("afc", "default"), ("pd", "task"), ("pd", "joint")])
 def test_baselines_run_under_vmap_with_status(controller, variant):
-    p, cfg = scenario("s1", controller=controller, variant=variant, horizon=0.5)
+    # S1 whole (10 s) in a batch of two: simulate's own batch size, and for the default
+    # variants the program test_s1_s2_are_bounded_for_every_controller runs too (compiled once)
+    p, cfg = scenario("s1", controller=controller, variant=variant)
     bad = p._replace(init=p.init._replace(qd0=jnp.full((2, 2), 500.0)))
-    batch = simulate_batch(stack_params([p, bad, p]), cfg)
-    assert list(np.asarray(batch.status)) == [0, 2, 0]
+    batch = simulate_batch(stack_params([p, bad]), cfg)
+    assert list(np.asarray(batch.status)) == [0, 2]
     single = simulate(p, cfg)
-    np.testing.assert_allclose(np.asarray(batch.metrics.eps_d_mm)[[0, 2]], float(single.metrics.eps_d_mm), rtol=1e-12)
+    for k in single.metrics._fields:  # every metric, bit for bit (NaN where a run never settles)
+        np.testing.assert_array_equal(np.asarray(getattr(batch.metrics, k))[0], np.asarray(getattr(single.metrics, k)), k)
 
 
 @pytest.mark.parametrize("name", ["s1", "s2"])

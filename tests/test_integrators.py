@@ -1,10 +1,15 @@
 """Empirical convergence order of each integrator against a fine reference (smooth setting)."""
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from smojax import scenario, simulate
+from smojax.engine import codegen, step
+from smojax.engine.integrators import INTEGRATORS
 
 T = 0.2
 
@@ -19,10 +24,38 @@ def _smooth_params():
     )
 
 
+@functools.lru_cache(maxsize=None)
+def _final_q(integrator: str):
+    """``q(n dt)`` of the joint scenario's closed loop, ``n`` steps of the engine's ``integrator``
+    from its initial state: one program for every step size (``dt`` and ``n`` are traced), so a
+    convergence study compiles once per integrator rather than once per step size."""
+    _, cfg = scenario("joint", horizon=T, integrator=integrator)
+    integ = INTEGRATORS[integrator]
+
+    def run(p, dt, n):
+        def body(k, x):
+            t = k.astype(dt.dtype) * dt
+            return integ(lambda tt, xx: step.vector_field(tt, xx, p, cfg), t, x, dt)[0]
+
+        return jax.lax.fori_loop(0, n, body, step.init_state(p, cfg)).q
+
+    run = codegen.jit(run, cfg.codegen)  # the engine's code generation
+
+    return lambda p, dt, horizon=T: run(p, jnp.asarray(dt, jnp.float64), jnp.asarray(round(horizon / dt), jnp.int32))
+
+
 @pytest.fixture(scope="module")
 def reference():
     p = _smooth_params()
-    return p, simulate(p, scenario("joint", horizon=T, integrator="rk4", dt=1e-5)[1]).final.q
+    return p, _final_q("rk4")(p, 1e-5)
+
+
+def test_the_traced_step_size_loop_equals_simulate():
+    """The convergence study's loop is the engine's step: simulate's final angles (to rounding:
+    the two programs are compiled apart, one batched with its metrics, one not)."""
+    p = _smooth_params()
+    want = simulate(p, scenario("joint", horizon=T, integrator="euler", dt=2e-3)[1]).final.q
+    np.testing.assert_allclose(np.asarray(_final_q("euler")(p, 2e-3)), np.asarray(want), rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize(
@@ -35,10 +68,7 @@ def reference():
 )
 def test_convergence_order(reference, integrator, dts, order):
     p, ref = reference
-    errs = []
-    for dt in dts:
-        _, cfg = scenario("joint", horizon=T, integrator=integrator, dt=dt)
-        errs.append(float(jnp.max(jnp.abs(simulate(p, cfg).final.q - ref))))
+    errs = [float(jnp.max(jnp.abs(_final_q(integrator)(p, dt) - ref))) for dt in dts]
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert abs(slope - order) < 0.3, (errs, slope)
 

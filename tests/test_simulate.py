@@ -28,10 +28,16 @@ def _identical(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def _s1(engine):
+    """S1 for 0.3 s and three gain settings: the batch of three and ``simulate``'s batch of two
+    that the vmap and the failure-isolation tests compile, once for both."""
+    p, cfg = scenario("s1", horizon=0.3, engine=engine)
+    return _variants(p, "k4c", [0.5, 1.0, 2.0]), cfg
+
+
 @pytest.mark.parametrize("engine", ["reference", "components"])
 def test_vmap_equals_loop_bit_for_bit(engine):
-    p, cfg = scenario("s1", horizon=0.3, engine=engine)
-    items = _variants(p, "k4c", [0.5, 1.0, 2.0])
+    items, cfg = _s1(engine)
     batch = simulate_batch(stack_params(items), cfg)
     for i, it in enumerate(items):
         _identical(jax.tree_util.tree_map(lambda x: x[i], batch), simulate(it, cfg))
@@ -97,18 +103,19 @@ def test_a_run_traces_the_step_once(monkeypatch, save_every):
 
 @pytest.mark.parametrize("engine", ["reference", "components"])
 def test_failing_setting_does_not_leak_into_the_batch(engine):
-    p, cfg = scenario("joint", horizon=0.5, engine=engine)
-    good1 = p
-    diverging = p._replace(init=p.init._replace(qd0=jnp.full((2, 2), 500.0)))  # |qd| > qd_max = 200
-    nonfinite = p._replace(smo=p.smo._replace(K=jnp.full(2, jnp.nan)))
-    good2 = smojax.set_leaf(p, "joint.k3", jnp.full(2, 8.0))
-    batch = simulate_batch(stack_params([good1, diverging, nonfinite, good2]), cfg)
-    assert list(np.asarray(batch.status)) == [STATUS_OK, STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK]
-    for i, it in ((0, good1), (3, good2)):
-        _close(jax.tree_util.tree_map(lambda x: x[i], batch.metrics), simulate(it, cfg).metrics)
+    """A good setting between a diverging and a non-finite one: the two fail at the first step,
+    with their own status, and the good one's results are those it has alone."""
+    items, cfg = _s1(engine)
+    good = items[1]
+    diverging = good._replace(init=good.init._replace(qd0=jnp.full((2, 2), 500.0)))  # |qd| > qd_max = 200
+    nonfinite = good._replace(smo=good.smo._replace(K=jnp.full(2, jnp.nan)))
+    batch = simulate_batch(stack_params([diverging, good, nonfinite]), cfg)
+    assert list(np.asarray(batch.status)) == [STATUS_DIVERGED, STATUS_OK, STATUS_NONFINITE]
+    _close(jax.tree_util.tree_map(lambda x: x[1], batch.metrics), simulate(good, cfg).metrics)
     assert np.all(np.isfinite(np.asarray(batch.final.q)))  # frozen at the last good state
-    assert np.isfinite(float(batch.t_fail[1])) and float(batch.t_fail[1]) <= 1e-3 + 1e-12
-    assert np.isinf(float(batch.t_fail[0]))
+    for i in (0, 2):
+        assert np.isfinite(float(batch.t_fail[i])) and float(batch.t_fail[i]) <= cfg.dt + 1e-12
+    assert np.isinf(float(batch.t_fail[1]))
 
 
 @pytest.mark.parametrize("name,variant", [("joint", "printed"), ("task", "printed"), ("s1", "printed"), ("task", "mutual")])

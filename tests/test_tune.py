@@ -21,31 +21,60 @@ def _fd(loss, u, h=1e-5):
     return g
 
 
-def _fd_check(trainables, modes, integrator="euler", dt=1e-4, leaves=None):
+def _problem(integrator="euler", dt=1e-4, leaves=None, engine="reference"):
     # an explicit scheme at a small step: the semi-implicit scheme's frozen power gains make the
     # discrete map rough at chi ~ 0 (see docs/tuning.md), the explicit schemes keep it smooth.
     # Euler by default: its program compiles in a third of RK4's time, and what is checked,
     # the derivative of the discrete map, does not depend on the scheme's order
-    p, cfg = scenario("s1", horizon=0.15, integrator=integrator, dt=dt)
+    p, cfg = scenario("s1", horizon=0.15, integrator=integrator, dt=dt, engine=engine)
     p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
     for path, value in (leaves or {}).items():
         p = set_leaf(p, path, jnp.asarray(value))
+    return p, cfg
+
+
+def _gradients(trainables, modes, **problem):
+    """``(u, central differences, {mode: (value, gradient)})`` of the problem's loss at ``u``."""
+    p, cfg = _problem(**problem)
     loss = jax.jit(make_loss(p, cfg, trainables, SMOOTH))
     u = initial_u(p, trainables)
     fd = _fd(loss, u)
     assert np.all(np.abs(fd) > 1e-6 * abs(float(loss(jnp.asarray(u))))), fd  # every entry is a real check
+    out = {}
     for mode in modes:
         val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
-        assert np.all(np.isfinite(np.asarray(g)))
-        np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-9 * abs(float(val)), err_msg=mode)
+        out[mode] = (float(val), np.asarray(g))
+    return u, fd, out
 
 
-def test_gradient_equals_central_finite_differences_in_both_modes():
-    """A gain (softplus), the smooth-sign width (log) and an exponent (sigmoid) in one parameter
-    vector: forward and reverse mode each equal central differences entry by entry (one loss
-    compiled for all three, which keeps the suite's time budget)."""
-    _fd_check((Trainable("task.k5", transform="softplus"), Trainable("smo.mu"),
-               Trainable("task.sigma4", transform="sigmoid", lo=0.0, hi=1.0)), ("forward", "reverse"))
+def _assert_equal_to_fd(fd, grads):
+    for mode, (val, g) in grads.items():
+        assert np.all(np.isfinite(g)), mode
+        np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-9 * abs(val), err_msg=mode)
+
+
+def _fd_check(trainables, modes, **problem):
+    _, fd, grads = _gradients(trainables, modes, **problem)
+    _assert_equal_to_fd(fd, grads)
+
+
+# a gain (softplus), the smooth-sign width (log) and an exponent (sigmoid) in one parameter vector
+THREE = (Trainable("task.k5", transform="softplus"), Trainable("smo.mu"),
+         Trainable("task.sigma4", transform="sigmoid", lo=0.0, hi=1.0))
+
+
+@pytest.fixture(scope="module")
+def three():
+    """THREE's loss in the default engine: central differences and both modes' gradients (one
+    loss compiled for all three leaves; the component-form test compares with them)."""
+    return _gradients(THREE, ("forward", "reverse"))
+
+
+def test_gradient_equals_central_finite_differences_in_both_modes(three):
+    """Forward and reverse mode each equal central differences, entry by entry."""
+    _, fd, grads = three
+    assert set(grads) == {"forward", "reverse"}
+    _assert_equal_to_fd(fd, grads)
 
 
 @pytest.mark.slow
@@ -93,21 +122,15 @@ def test_optimise_reduces_the_objective():
 
 
 @pytest.mark.parametrize("mode", ["forward", pytest.param("reverse", marks=pytest.mark.slow)])
-def test_component_form_gradient_equals_finite_differences_and_the_reference(mode):
+def test_component_form_gradient_equals_finite_differences_and_the_reference(mode, three):
     # the component form differentiates through its materialisation conditionals (reverse
-    # mode: slow, for the suite's time budget; the explicit scheme keeps the map smooth); the
-    # central differences are taken on the reference, whose gradient the component form's
-    # must equal to 1e-8
-    trainable = Trainable("task.k5", transform="softplus")
-    grads = {}
-    for engine in ("components", "reference"):
-        p, cfg = scenario("s1", horizon=0.03, integrator="euler", dt=1e-4, engine=engine)
-        p = p._replace(smo=p.smo._replace(mu=jnp.asarray(0.05)), kobs=p.kobs._replace(mu=jnp.asarray(0.01)))
-        loss = jax.jit(make_loss(p, cfg, (trainable,), SMOOTH))
-        u = initial_u(p, (trainable,))
-        val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
-        grads[engine] = np.asarray(g)
-        assert np.all(np.isfinite(grads[engine])), engine
-        if engine == "reference":  # the cheaper program to compile for the loss the differences need
-            np.testing.assert_allclose(grads[engine], _fd(loss, u), rtol=1e-4, atol=1e-9 * abs(float(val)))
-    np.testing.assert_allclose(grads["components"], grads["reference"], rtol=1e-8)  # so both equal them
+    # mode: slow, for the suite's time budget); on the same problem as the default engine's
+    # check, its gradient must equal the reference's to 1e-8, which equals central differences
+    u, fd, grads = three
+    p, cfg = _problem(engine="components")
+    loss = jax.jit(make_loss(p, cfg, THREE, SMOOTH))
+    val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
+    assert np.all(np.isfinite(np.asarray(g)))
+    assert float(val) == pytest.approx(grads[mode][0], rel=1e-10)
+    np.testing.assert_allclose(np.asarray(g), grads[mode][1], rtol=1e-8)
+    _assert_equal_to_fd(fd, {f"components {mode}": (float(val), np.asarray(g))})
