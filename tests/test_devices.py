@@ -37,17 +37,19 @@ def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
     one = _run(tmp_path, "one", "--devices", "1", env=env)
     off = tmp_path / "off"  # --no-compile-cache: nothing is written to the cache directory
     flag = "--xla_force_host_platform_device_count=3"  # an XLA_FLAGS device count is respected
-    three = _run(tmp_path, "three", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off), XLA_FLAGS=flag))
+    # three devices and --chunk-size 1: nine chunks of one setting, each run padded to two
+    # settings per device, against one device's three chunks of three
+    three = _run(tmp_path, "three", "--no-compile-cache", env=dict(env, SMOJAX_CACHE_DIR=str(off), XLA_FLAGS=flag),
+                 chunk=1)
     assert not off.exists() or not _cache_files(off)
     default = _run(tmp_path, "default", env=env)
-    single = _run(tmp_path, "single", "--devices", "1", env=env, chunk=1)  # a chunk still holds >= 2 per device
     assert one.attrs["device"].endswith("x1") and three.attrs["device"].endswith("x3")
+    assert len(list((tmp_path / "three" / "chunks").glob("*.npz"))) == 9
     n_cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     assert default.attrs["device"].endswith(f"x{n_cores}")  # one host device per core by default
     for k in one.data_vars:
         np.testing.assert_array_equal(one[k].values, three[k].values)
         np.testing.assert_array_equal(one[k].values, default[k].values)
-        np.testing.assert_array_equal(one[k].values, single[k].values)
 
 
 @pytest.mark.parametrize("bad", [0, -2, 1.5, True])
