@@ -14,22 +14,33 @@ def _imp(p, **kw):
     return p._replace(imp=p.imp._replace(**{k: jnp.asarray(v, float) for k, v in kw.items()}))
 
 
+# The checks below share their compiled programs: S1 (or the joint scenario) for 0.3 s on the
+# ideal link, the same with the link and the sensors on, and the link with every step saved.
+H = 0.3
+LINK = dict(channel=True, max_delay=0.06)
+
+
+def _linked(name="s1", **kw):
+    p, cfg = scenario(name, horizon=H, **kw)
+    return p, dataclasses.replace(cfg, **LINK)
+
+
 @pytest.mark.parametrize("name", ["s1", "joint"])
 def test_zero_impairments_reproduce_the_nominal_run_bit_for_bit(name):
-    p, cfg = scenario(name, horizon=0.5)
+    p, cfg = scenario(name, horizon=H)
     nominal = simulate(p, cfg)
-    impaired = simulate(p, dataclasses.replace(cfg, channel=True, max_delay=0.05, sensors=True))
+    impaired = simulate(p, dataclasses.replace(_linked(name)[1], sensors=True))
     for k in nominal.metrics._fields:
         np.testing.assert_array_equal(np.asarray(getattr(impaired.metrics, k)), np.asarray(getattr(nominal.metrics, k)), err_msg=k)
     np.testing.assert_array_equal(np.asarray(impaired.final.q), np.asarray(nominal.final.q))
 
 
 def test_a_transport_delay_shifts_the_received_signal_by_exactly_d():
-    p, cfg = scenario("s1", horizon=0.3, save_every=1)
+    p, cfg = _linked(save_every=1)
     d = (0.05, 0.02)  # local -> remote, remote -> local [s]
     p = _imp(p, delay=d)
-    cfg = dataclasses.replace(cfg, channel=True, max_delay=0.06)
-    tr = simulate(p, cfg).traj
+    delayed = simulate(p, cfg)
+    tr = delayed.traj
     sent, used = tr.diag.link.sent, tr.diag.link.used
     for j, dj in enumerate(d):
         k = int(round(dj / cfg.dt))
@@ -38,14 +49,13 @@ def test_a_transport_delay_shifts_the_received_signal_by_exactly_d():
             np.testing.assert_array_equal(u[k:], s[:-k])  # received(t) == sent(t - d), exactly
             np.testing.assert_array_equal(u[:k], np.broadcast_to(s[0], u[:k].shape))  # holds X(0) until arrival
     # and the delay changes the closed loop (the error settles later than on the ideal link)
-    ideal = simulate(*scenario("s1", horizon=0.3))
-    assert float(simulate(p, dataclasses.replace(cfg, save_every=None)).metrics.iae_task_mm_s) != float(ideal.metrics.iae_task_mm_s)
+    ideal = simulate(*scenario("s1", horizon=H))
+    assert float(delayed.metrics.iae_task_mm_s) != float(ideal.metrics.iae_task_mm_s)
 
 
 def test_time_varying_delay_stays_within_its_bound_and_is_causal():
-    p, cfg = scenario("s1", horizon=0.3, save_every=1)
+    p, cfg = _linked(save_every=1)
     p = _imp(p, delay=(0.02, 0.02), jitter_amp=(0.01, 0.01), jitter_freq=(5.0, 5.0))
-    cfg = dataclasses.replace(cfg, channel=True, max_delay=0.03)
     tr = simulate(p, cfg).traj
     s, u = np.asarray(tr.diag.link.sent.q)[:, 0, 0], np.asarray(tr.diag.link.used.q)[:, 0, 0]
     t = np.asarray(tr.t)
@@ -56,8 +66,7 @@ def test_time_varying_delay_stays_within_its_bound_and_is_causal():
 
 
 def test_packet_loss_holds_the_last_value_and_is_seeded():
-    p, cfg = scenario("s1", horizon=0.2, save_every=1)
-    cfg = dataclasses.replace(cfg, channel=True)
+    p, cfg = _linked(save_every=1)
     lossy = _imp(p, loss=(0.5, 0.0), seed=3.0)
     tr = simulate(lossy, cfg).traj
     s, u = np.asarray(tr.diag.link.sent.q)[:, 0, 0], np.asarray(tr.diag.link.used.q)[:, 0, 0]
@@ -77,16 +86,16 @@ def test_packet_loss_holds_the_last_value_and_is_seeded():
 def test_quantisation_and_saturation():
     np.testing.assert_allclose(np.asarray(quantise(jnp.asarray([0.26, -0.74, 1.0]), jnp.asarray(0.5))), [0.5, -0.5, 1.0])
     np.testing.assert_array_equal(np.asarray(quantise(jnp.asarray([0.26]), jnp.asarray(0.0))), [0.26])
-    p, cfg = scenario("s1", horizon=0.3, save_every=1)
+    p, cfg = _linked(save_every=1)  # on the link without delays, which is the ideal link (above)
     tr = simulate(_imp(p, tau_max=5.0), cfg).traj
     tau = np.asarray(tr.diag.tau)
     assert np.max(np.abs(tau)) <= 5.0 and np.isclose(np.max(np.abs(tau)), 5.0)
 
 
 def test_sensor_noise_reaches_the_controller_only_when_on():
-    p, cfg = scenario("s1", horizon=0.3)
+    p, cfg = scenario("s1", horizon=H)
     noisy = _imp(p, noise_q=1e-3, noise_qd=1e-2, seed=1.0)
-    on = simulate(noisy, dataclasses.replace(cfg, sensors=True))
+    on = simulate(noisy, dataclasses.replace(_linked()[1], sensors=True))  # the link without delays
     off = simulate(noisy, cfg)
     base = simulate(p, cfg)
     assert float(off.metrics.tv_tau_Nm) == float(base.metrics.tv_tau_Nm)
@@ -97,7 +106,7 @@ def test_sensor_noise_reaches_the_controller_only_when_on():
 def test_plant_parameter_errors_perturb_the_plant_only():
     from smojax.engine.step import plant_robot
 
-    p, cfg = scenario("s1", horizon=0.3)
+    p, cfg = scenario("s1", horizon=H)
     assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(plant_robot(p), p.robot))
     q = p._replace(unc=p.unc._replace(rel_m=jnp.asarray([[0.2, -0.1], [0.0, 0.3]]), rel_I=jnp.full((2, 2), 0.1),
                                       rel_lc2=jnp.asarray([0.05, 0.0])))
@@ -113,7 +122,7 @@ def test_plant_parameter_errors_perturb_the_plant_only():
 
 @pytest.mark.parametrize("name", ["s1", "joint"])
 def test_compiling_out_unused_plant_errors_and_saturation_is_exact(name):
-    p, cfg = scenario(name, horizon=0.3)
+    p, cfg = scenario(name, horizon=H)
     full = simulate(p, cfg)
     lean = simulate(p, dataclasses.replace(cfg, plant_errors=False, saturation=False))
     for k in full.metrics._fields:
