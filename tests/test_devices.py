@@ -31,10 +31,21 @@ def _run(tmp_path, name, *extra, env=None, chunk=3):
     return open_results(str(out))
 
 
-def test_one_and_several_host_devices_give_identical_sweeps(tmp_path):
+@pytest.fixture(scope="module")
+def one_device(tmp_path_factory):
+    """The sweep on one host device with a compile cache of its own: ``(folder, results, cache files)``."""
+    tmp = tmp_path_factory.mktemp("one_device")
+    (tmp / "s.toml").write_text(SWEEP)
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    cache = tmp / "cache"
+    one = _run(tmp, "one", "--devices", "1", env=dict(env, SMOJAX_CACHE_DIR=str(cache)))
+    return tmp, one, _cache_files(cache)
+
+
+def test_one_and_several_host_devices_give_identical_sweeps(tmp_path, one_device):
     (tmp_path / "s.toml").write_text(SWEEP)
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    one = _run(tmp_path, "one", "--devices", "1", env=env)
+    one = one_device[1]
     off = tmp_path / "off"  # --no-compile-cache: nothing is written to the cache directory
     flag = "--xla_force_host_platform_device_count=3"  # an XLA_FLAGS device count is respected
     # three devices and --chunk-size 1: nine chunks of one setting, each run padded to two
@@ -78,14 +89,12 @@ def _cache_files(d):
     return sorted(p for p in d.rglob("*") if p.is_file())
 
 
-def test_the_same_sweep_twice_compiles_once(tmp_path):
-    (tmp_path / "s.toml").write_text(SWEEP)
-    cache = tmp_path / "cache"
-    env = dict(os.environ, SMOJAX_CACHE_DIR=str(cache))
-    _run(tmp_path, "first", env=env)
-    first = _cache_files(cache)
+def test_the_same_sweep_twice_compiles_once(one_device):
+    tmp, _, first = one_device  # the first run, with a cache of its own
+    cache = tmp / "cache"
     assert first, "the first run stores its compiled programs"
-    _run(tmp_path, "second", env=env)
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    _run(tmp, "second", "--devices", "1", env=dict(env, SMOJAX_CACHE_DIR=str(cache)))
     assert _cache_files(cache) == first  # the second run found them: nothing new compiled
     # --no-compile-cache writes nothing: checked in test_one_and_several_host_devices_give_identical_sweeps
 
