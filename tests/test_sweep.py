@@ -171,9 +171,9 @@ def test_the_component_form_gives_the_same_bits_in_every_chunk_size(tmp_path):
 
 def test_shards_merge_to_the_full_run(tmp_path):
     sw = plan.load(_write(tmp_path, SMALL))
-    full = _run(sw, tmp_path / "full", chunk_size=4)
+    full = _run(sw, tmp_path / "full", chunk_size=5)  # chunk sizes of the checks around: their programs
     for i in range(3):
-        man = executor.run_sweep(sw, str(tmp_path / f"s{i}"), shard=(i, 3), chunk_size=4, progress=False)
+        man = executor.run_sweep(sw, str(tmp_path / f"s{i}"), shard=(i, 3), chunk_size=5, progress=False)
         assert man["missing"]  # one shard alone is incomplete
     man = merge([str(tmp_path / f"s{i}") for i in range(3)], str(tmp_path / "m"))
     assert not man["missing"]
@@ -183,21 +183,21 @@ def test_shards_merge_to_the_full_run(tmp_path):
 
 def test_resume_needs_the_same_sweep(tmp_path):
     sw = plan.load(_write(tmp_path, SMALL))
-    executor.run_sweep(sw, str(tmp_path / "o"), chunk_size=12, progress=False)
+    executor.run_sweep(sw, str(tmp_path / "o"), chunk_size=8, progress=False)
     other = plan.load(_write(tmp_path, SMALL.replace("horizon = 0.2", "horizon = 0.3"), "v.toml"))
     with pytest.raises(ConfigError, match="same sweep file"):
-        executor.run_sweep(other, str(tmp_path / "o"), resume=True, chunk_size=12, progress=False)
+        executor.run_sweep(other, str(tmp_path / "o"), resume=True, chunk_size=8, progress=False)
 
 
 def test_resume_removes_half_written_chunk_files(tmp_path):
     sw = plan.load(_write(tmp_path, SMALL))
     out = str(tmp_path / "o")
-    executor.run_sweep(sw, out, chunk_size=12, progress=False)
+    executor.run_sweep(sw, out, chunk_size=8, progress=False)
     os.remove(chunks.chunk_path(out, 1))
     stale = chunks.chunk_path(out, 1) + ".999999.tmp"
     with open(stale, "wb") as f:
         f.write(b"PK\x03\x04 truncated")  # what a SIGKILL mid-write leaves
-    man = executor.run_sweep(sw, out, resume=True, chunk_size=12, progress=False)
+    man = executor.run_sweep(sw, out, resume=True, chunk_size=8, progress=False)
     assert not man["missing"] and not os.path.exists(stale)
     assert not glob.glob(os.path.join(out, "chunks", "*.tmp"))
 
