@@ -2,9 +2,9 @@
 
 Usage::
 
-    python benchmarks/cli_start.py [--rounds R] [--min-compile-s A,B]
+    python benchmarks/cli_start.py [--rounds R] [--min-compile-s A,B] [--settings N] [--horizon H]
 
-Writes a sweep of 9 settings (S1, 0.2 s horizon, the default engine) into a temporary folder
+Writes a sweep of 9 settings (S1, a grid of one gain, 0.2 s horizon, the default engine) into a temporary folder
 and runs ``smojax sweep FILE --out DIR --quiet --no-plot --devices 1`` as fresh processes, each
 with its own compile cache directory that it has filled in a first, untimed run; the runs
 differ only in the cache's ``min_compile_s`` (``smojax.use_compile_cache``), alternated in each
@@ -26,16 +26,10 @@ import sys
 import tempfile
 import time
 
-SWEEP = """
-[config]
-horizon = 0.2
-[[axes]]
-path = "task.k4c"
-values = [0.5, 1.0, 2.0]
-[[axes]]
-path = "unc.rel_H"
-random = { dist = "uniform", low = -0.3, high = 0.3, n = 3 }
-"""
+def _sweep_text(n: int, horizon: float) -> str:
+    """A grid of ``n`` task-space gains on S1 (the files' default scenario) for ``horizon`` seconds."""
+    return f'[config]\nhorizon = {horizon}\n[[axes]]\npath = "task.k4c"\nlinspace = [0.5, 2.0, {n}]\n'
+
 
 # the CLI's main with the compile cache's threshold replaced (the CLI passes no threshold)
 _CLI = ("import sys, smojax.engine.runtime as r; r.use_compile_cache.__defaults__ = (None, float(sys.argv[1]));"
@@ -67,6 +61,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3, help="alternated rounds (default 3)")
     ap.add_argument("--min-compile-s", default="0.5,0.0", help="the two thresholds compared [s] (default 0.5,0.0)")
+    ap.add_argument("--settings", type=int, default=9, help="settings of the sweep (default 9)")
+    ap.add_argument("--horizon", type=float, default=0.2, help="simulated time per setting [s] (default 0.2)")
     ns = ap.parse_args()
     if ns.rounds < 1:
         ap.error(f"--rounds: got {ns.rounds}; must be >= 1")
@@ -75,7 +71,7 @@ def main() -> int:
         ap.error(f"--min-compile-s: got {ns.min_compile_s!r}; two thresholds, comma-separated")
     with tempfile.TemporaryDirectory(prefix="smojax-cli-start-") as tmp:
         with open(os.path.join(tmp, "s.toml"), "w") as f:
-            f.write(SWEEP)
+            f.write(_sweep_text(ns.settings, ns.horizon))
         for th in pair:  # fill each cache once, untimed
             _sweep(tmp, th, f"fill_{th}")
         times = {th: [] for th in pair}

@@ -80,8 +80,8 @@ def use_compile_cache(path: str | None = None, min_compile_s: float = 0.0) -> st
     directory serves several machines of different kinds without mixing them up. By default
     every program is kept, the small ones too: building a scenario's parameters runs about 30
     operations one by one, each its own program of 10-50 ms to compile, which a fresh process
-    otherwise compiles again every time (``smojax.scenario("s1")``: 1.3 s in a fresh process,
-    0.4 s with them read from the cache; docs/performance.md, "Each process's start").
+    otherwise compiles again every time (``smojax.scenario("s1")``: about 1 s in a fresh
+    process, 0.3-0.4 s with them read from the cache; ``python benchmarks/cli_start.py``).
 
     Args:
       path: the cache directory (created if needed).
