@@ -22,6 +22,11 @@ random = { dist = "uniform", low = -0.3, high = 0.3, n = 3 }
 """
 
 
+def _env(**extra):
+    """This process's environment without its ``XLA_FLAGS`` (the suite's one device), plus ``extra``."""
+    return dict({k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, **extra)
+
+
 def _run(tmp_path, name, *extra, env=None, chunk=3):
     out = tmp_path / name
     r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(tmp_path / "s.toml"), "--out", str(out),
@@ -36,15 +41,14 @@ def one_device(tmp_path_factory):
     """The sweep on one host device with a compile cache of its own: ``(folder, results, cache files)``."""
     tmp = tmp_path_factory.mktemp("one_device")
     (tmp / "s.toml").write_text(SWEEP)
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     cache = tmp / "cache"
-    one = _run(tmp, "one", "--devices", "1", env=dict(env, SMOJAX_CACHE_DIR=str(cache)))
+    one = _run(tmp, "one", "--devices", "1", env=_env(SMOJAX_CACHE_DIR=str(cache)))
     return tmp, one, _cache_files(cache)
 
 
 def test_one_and_several_host_devices_give_identical_sweeps(tmp_path, one_device):
     (tmp_path / "s.toml").write_text(SWEEP)
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = _env()
     one = one_device[1]
     off = tmp_path / "off"  # --no-compile-cache: nothing is written to the cache directory
     flag = "--xla_force_host_platform_device_count=3"  # an XLA_FLAGS device count is respected
@@ -79,7 +83,7 @@ def test_importing_smojax_runs_no_jax_computation():
     code = ("import smojax, smojax.cli, jax\n"
             "assert smojax.use_host_devices(3) == 3\n"
             "print(len(jax.devices()))\n")
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = _env()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "3"
@@ -93,8 +97,7 @@ def test_the_same_sweep_twice_compiles_once(one_device):
     tmp, _, first = one_device  # the first run, with a cache of its own
     cache = tmp / "cache"
     assert first, "the first run stores its compiled programs"
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    _run(tmp, "second", "--devices", "1", env=dict(env, SMOJAX_CACHE_DIR=str(cache)))
+    _run(tmp, "second", "--devices", "1", env=_env(SMOJAX_CACHE_DIR=str(cache)))
     assert _cache_files(cache) == first  # the second run found them: nothing new compiled
     # --no-compile-cache writes nothing: checked in test_one_and_several_host_devices_give_identical_sweeps
 
@@ -151,7 +154,7 @@ def test_a_batch_sharded_over_host_devices_equals_one_device(cases):
     """``simulate_batch(..., devices="all")`` (one program over three host devices, padded) gives the
     one-device results bit for bit: S1 in the component form by default; AFC in the default
     engine, and the segmented run on three devices against the whole run, with ``-m slow``."""
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = _env()
     r = subprocess.run([sys.executable, "-c", _SHARDED, cases], capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-3000:]
 
