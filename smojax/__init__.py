@@ -30,6 +30,7 @@ from smojax.controllers import (
     get_controller,
     register_controller,
 )
+from smojax.engine.axes import batch_axes
 from smojax.engine.runtime import use_compile_cache, use_host_devices
 from smojax.engine.metrics import DIFFERENTIABLE, METRICS, Bands, MetricInfo, Metrics
 from smojax.engine.params import GainSet, InitialState, Params, SimConfig, default_params
@@ -104,6 +105,7 @@ __all__ = [
     "SimResult",
     "Trajectory",
     "broadcast_params",
+    "batch_axes",
     "compile",
     "simulate",
     "simulate_batch",

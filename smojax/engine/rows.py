@@ -50,7 +50,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from smojax.engine import codegen
+from smojax.engine import axes, codegen
 
 WIDTH = 64  # real places per row, every row of every batch (a multiple of every vector width of XLA's CPU code)
 TILE_ROWS = 32  # rows per tile (2048 settings) that a large batch is run in, one tile after another
@@ -110,7 +110,7 @@ def _from_rows(y, size: int, width: int):
     return y.reshape((-1,) + y.shape[2:])[:size]
 
 
-def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8) -> Callable:
+def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8, in_axes: tuple | None = None) -> Callable:
     """``fn`` (one setting's function) as a function of batches laid out in rows.
 
     Args:
@@ -121,29 +121,43 @@ def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8) -> Callable:
         ``threads * 8 / float_bytes`` times :data:`TILE_ROWS` rows, so that each thread's
         share of it stays about 32 rows of float64 in bytes (measured: docs/performance.md,
         "Large batches in tiles").
+      in_axes: one entry per argument, as :func:`jax.vmap` takes it: ``0`` (every leaf
+        batched), ``None`` (shared by every setting) or an axes specification of the argument
+        (:mod:`smojax.engine.axes`). Default: every leaf of every argument batched.
 
     Returns:
-      ``g(*args)``: every leaf of every argument carries a leading batch axis of one size B;
+      ``g(*args)``: every batched leaf carries a leading batch axis of one size B;
       ``g`` runs ``vmap(vmap(fn))`` on them in ``(rows, width + 1)`` (:func:`row_shape`), a
-      large batch in tiles of rows one after another (:func:`tile_shape`), and
-      returns its outputs with a leading axis of B again, equal to ``vmap(fn)(*args)`` up to
-      rounding, and bit for bit the same for every place, batch size and device count.
+      large batch in tiles of rows one after another (:func:`tile_shape`), the shared leaves
+      as they are, and returns its outputs with a leading axis of B again, equal to
+      ``vmap(fn)(*args)`` up to rounding, and bit for bit the same for every place, batch size
+      and device count.
     """
-    mapped = jax.vmap(jax.vmap(fn))
     scale = max(1, int(threads)) * max(1, 8 // int(float_bytes))
 
     @functools.wraps(fn)
     def batched(*args):
-        size = jax.tree_util.tree_leaves(args)[0].shape[0]
+        specs = in_axes if in_axes is not None else (0,) * len(args)
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        marks = [b for a, s in zip(args, specs) for b in axes.flags(a, s)]
+        per = [x for x, b in zip(leaves, marks) if b]
+        shared = [x for x, b in zip(leaves, marks) if not b]
+
+        def one(p_leaves, s_leaves):
+            it_p, it_s = iter(p_leaves), iter(s_leaves)
+            return fn(*jax.tree_util.tree_unflatten(treedef, [next(it_p) if b else next(it_s) for b in marks]))
+
+        mapped = jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(0, None))
+        size = per[0].shape[0]
         rows, width = row_shape(size)
-        n, per = tile_shape(rows, scale)
-        laid = jax.tree_util.tree_map(lambda x: _to_rows(x, size, n * per, width), args)
+        n, k = tile_shape(rows, scale)
+        laid = [_to_rows(x, size, n * k, width) for x in per]
         if n == 1:
-            out = mapped(*laid)
+            out = mapped(laid, shared)
         else:
-            tiled = jax.tree_util.tree_map(lambda x: x.reshape((n, per) + x.shape[1:]), laid)
-            out = jax.lax.map(lambda a: mapped(*a), tiled)
-            out = jax.tree_util.tree_map(lambda y: y.reshape((n * per,) + y.shape[2:]), out)
+            tiled = [x.reshape((n, k) + x.shape[1:]) for x in laid]
+            out = jax.lax.map(lambda a: mapped(a, shared), tiled)
+            out = jax.tree_util.tree_map(lambda y: y.reshape((n * k,) + y.shape[2:]), out)
         return jax.tree_util.tree_map(lambda y: _from_rows(y, size, width), out)
 
     return batched

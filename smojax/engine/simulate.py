@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array, cast_tree, resolve_dtype, strong_floats
-from smojax.engine import codegen, components, rows, runtime, step as reference
+from smojax.engine import axes, codegen, components, rows, runtime, step as reference
 from smojax.engine._tracing import traced_once, zeros_of
 from smojax.engine.metrics import Metrics, finalize
 from smojax.engine.metrics import init as metrics_init
@@ -120,11 +120,23 @@ def _per_setting(tree, like):
     return jax.tree_util.tree_map(lambda x: jnp.where(same, x, x), tree)
 
 
-def _tie(carry):
+def _tie(carry, p: Params):
     """The initial carry with every leaf but the step counter (``carry[0]``, shared by all
-    settings) tied to the setting's state (``carry[1]``), see :func:`_per_setting`."""
+    settings) tied to the setting's state (``carry[1]``) and parameters, see :func:`_per_setting`.
+
+    With parameters shared by the batch (``in_axes``, :mod:`.axes`) the state may start
+    shared too, and a carry leaf that depends on shared parameters alone (the component form's
+    exogenous sines) would stay unbatched in the loop, computed in scalar code; a run cut into
+    segments (:func:`compile_segmented`) passes every leaf between its calls batched. Tied to
+    every parameter leaf, each carry leaf is batched from the start in both, and the two give
+    the same bits (tests/test_progress.py)."""
     like = jax.tree_util.tree_leaves(carry[1])[0]
-    return (carry[0],) + tuple(_per_setting(c, like) for c in carry[1:])
+    ref = jnp.reshape(like, (-1,))[0]
+    for x in jax.tree_util.tree_leaves(p):
+        x = jnp.reshape(x, (-1,))
+        if x.size:
+            ref = ref + jnp.zeros_like(ref) * x[0].astype(ref.dtype)
+    return (carry[0],) + tuple(_per_setting(c, ref) for c in carry[1:])
 
 
 def scan_checkpointed(body, carry, n: int, indexed: bool = True):
@@ -164,7 +176,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
     eng = _ENGINES[cfg.engine]
     indexed = cfg.engine == "components"
     step = eng.make_step(p, cfg)
-    carry = _tie(eng.initial_carry(p, cfg, dtype))
+    carry = _tie(eng.initial_carry(p, cfg, dtype), p)
     k = cfg.save_every
     if k is None:
         body = lambda c, i: (step(c, i)[0], None)  # noqa: E731
@@ -228,48 +240,68 @@ def device_batch_size(size: int, n_devices: int) -> int:
     return int(max(SINGLE_AS_BATCH, -(-size // n_devices)) * n_devices)
 
 
-def _over_devices(fn: Callable, devices: tuple | None) -> Callable:
+def _specs(ax: axes.Axes | None, spec):
+    """The ``shard_map`` specs of parameters under ``ax``: ``spec`` for batched leaves, the
+    replicated spec for shared ones."""
+    if ax is None:
+        return spec
+    from jax.sharding import PartitionSpec
+
+    return jax.tree_util.tree_unflatten(ax.treedef, [spec if b else PartitionSpec() for b in ax.batched])
+
+
+def _over_devices(fn: Callable, devices: tuple | None, in_axes: tuple | None = None) -> Callable:
     """``fn`` (batched) run on every device of ``devices`` on its slice of the batch axis.
 
     ``shard_map`` compiles one program whose every device runs ``fn`` on its own slice,
     the single-device arithmetic (bit for bit, with ``codegen = "reproducible"``), compiled
     once for all devices where one program per device would be compiled once per device.
+    ``in_axes``: per argument, ``0`` or the parameters' :class:`~smojax.engine.axes.Axes`
+    (shared leaves replicated on every device); default every leaf batched.
     """
     if devices is None or len(devices) < 2:
         return fn
     mesh, spec = _mesh(devices)
+    in_specs = spec if in_axes is None else tuple(spec if a == 0 else _specs(a, spec) for a in in_axes)
     try:
         from jax import shard_map
 
-        return shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+        return shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=spec, check_vma=False)
     except (ImportError, TypeError):  # an older JAX: the experimental module and its argument name
         from jax.experimental.shard_map import shard_map
 
-        return shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_rep=False)
+        return shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=spec, check_rep=False)
 
 
-def shard(batch, devices: tuple):
+def shard(batch, devices: tuple, in_axes=0):
     """``batch`` (leading axis: settings, a multiple of ``len(devices)``) placed on ``devices``,
     one equal slice each: the input of a program from ``compile(..., devices=devices)``.
+
+    ``in_axes``: ``0`` (every leaf batched) or the batch's axes specification
+    (:mod:`smojax.engine.axes`): shared leaves are copied whole to every device.
 
     Raises:
       ValueError: if the batch does not divide evenly over the devices.
     """
-    size = jax.tree_util.tree_leaves(batch)[0].shape[0]
+    ax = axes.normalise(in_axes)
+    size = axes.batch_size(batch, ax)
     if size % len(devices):
         raise ValueError(f"shard: a batch of {size} settings does not divide over {len(devices)} devices")
     if len(devices) < 2:
         return jax.device_put(batch, devices[0])
     from jax.sharding import NamedSharding
 
-    return jax.device_put(batch, NamedSharding(*_mesh(devices)))
+    mesh, spec = _mesh(devices)
+    specs = _specs(ax, spec) if ax is not None else jax.tree_util.tree_map(lambda _: spec, batch)
+    return jax.device_put(batch, jax.tree_util.tree_map(lambda s: NamedSharding(mesh, s), specs))
 
 
 @functools.lru_cache(maxsize=64)
-def _cached(cfg: SimConfig, batched: bool, devices: tuple | None = None):
+def _cached(cfg: SimConfig, batched: bool, devices: tuple | None = None, ax: axes.Axes | None = None):
     fn = functools.partial(run, cfg=cfg)
     if batched:
-        fn = _over_devices(_batch(fn, cfg, devices), devices)
+        spec = (ax,) if ax is not None else None
+        fn = _over_devices(_batch(fn, cfg, devices, spec), devices, spec)
     return codegen.jit(fn, cfg.codegen, _codegen_engine(cfg, batched))
 
 
@@ -279,16 +311,23 @@ def _codegen_engine(cfg: SimConfig, batched: bool) -> str:
     return cfg.engine if batched and rows.applies(cfg.engine, cfg.codegen) else "reference"
 
 
-def _batch(fn: Callable, cfg: SimConfig, devices: tuple | None = None) -> Callable:
+def _batch(fn: Callable, cfg: SimConfig, devices: tuple | None = None, in_axes: tuple | None = None) -> Callable:
     """``fn`` over a batch: ``vmap``, or in rows where the batch's layout decides bits (:mod:`.rows`),
-    in tiles sized for the cores each of the ``devices`` (default: one) has to itself."""
+    in tiles sized for the cores each of the ``devices`` (default: one) has to itself.
+    ``in_axes``: per argument, ``0`` (batched), ``None`` (shared) or an :class:`~smojax.engine.axes.Axes`;
+    default every leaf of every argument batched."""
     if not rows.applies(cfg.engine, cfg.codegen):
-        return jax.vmap(fn)
+        if in_axes is None:
+            return jax.vmap(fn)
+        return jax.vmap(fn, in_axes=tuple(axes.tree(a) if isinstance(a, axes.Axes) else a for a in in_axes))
     threads = max(1, runtime.available_cores() // len(devices or (None,)))
-    return rows.in_rows(fn, threads, jnp.dtype(cfg.dtype).itemsize)
+    if in_axes is None:
+        return rows.in_rows(fn, threads, jnp.dtype(cfg.dtype).itemsize)
+    return rows.in_rows(fn, threads, jnp.dtype(cfg.dtype).itemsize, in_axes=in_axes)
 
 
-def compile(config: SimConfig, batched: bool = False, devices: tuple | None = None) -> Callable[[Params], SimResult]:
+def compile(config: SimConfig, batched: bool = False, devices: tuple | None = None,
+            in_axes=0) -> Callable[[Params], SimResult]:
     """The jitted run of ``config``: ``f(params) -> SimResult`` (``vmap``-ped once when ``batched``).
 
     Cached per static configuration, so asking twice (or calling the result with new
@@ -298,14 +337,21 @@ def compile(config: SimConfig, batched: bool = False, devices: tuple | None = No
       devices: with ``batched``, run the batch over these devices (two or more), each on
         its slice, in one program compiled once; its input comes from :func:`shard`. The
         results equal those on one device bit for bit.
+      in_axes: with ``batched``, which parameter leaves carry the batch axis: ``0`` (all) or
+        a pytree of ``0``/``None`` (:func:`smojax.batch_axes`); shared leaves are one
+        setting's values, computed on once per step for the whole batch.
 
     Raises:
-      ValueError: if ``config.dtype`` is float64 and JAX x64 is off.
+      ValueError: if ``config.dtype`` is float64 and JAX x64 is off, or ``in_axes`` is not
+        ``0``/``None`` leaves.
     """
     resolve_dtype(config.dtype)
     if devices is not None and not batched:
         raise ValueError("compile: devices needs batched=True")
-    return _cached(config, bool(batched), tuple(devices) if devices is not None else None)
+    ax = axes.normalise(in_axes)
+    if ax is not None and not batched:
+        raise ValueError("compile: in_axes needs batched=True")
+    return _cached(config, bool(batched), tuple(devices) if devices is not None else None, ax)
 
 
 class Segmented(NamedTuple):
@@ -333,20 +379,23 @@ def segment_steps(n_steps: int, target: int = 20) -> int:
     return best
 
 
-def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20, devices=None) -> Segmented:
+def compile_segmented(config: SimConfig, batched: bool = True, target: int = 20, devices=None,
+                      in_axes=0) -> Segmented:
     """The run of ``config`` as jitted segments (no trajectories: ``save_every`` must be ``None``).
 
-    ``devices``: with ``batched``, every segment runs over these devices as :func:`compile` does.
-    Cached per arguments, as :func:`compile` is.
+    ``devices``, ``in_axes``: with ``batched``, every segment runs over these devices, with these
+    parameter leaves batched, as :func:`compile` does. Cached per arguments, as :func:`compile` is.
 
     Raises:
       ValueError: with ``save_every`` set, or float64 without x64.
     """
-    return _segmented(config, bool(batched), target, tuple(devices) if devices is not None else None)
+    return _segmented(config, bool(batched), target, tuple(devices) if devices is not None else None,
+                      axes.normalise(in_axes))
 
 
 @functools.lru_cache(maxsize=64)
-def _segmented(config: SimConfig, batched: bool, target: int, devices: tuple | None) -> Segmented:
+def _segmented(config: SimConfig, batched: bool, target: int, devices: tuple | None,
+               ax: axes.Axes | None = None) -> Segmented:
     resolve_dtype(config.dtype)
     if config.save_every is not None:
         raise ValueError("compile_segmented: needs SimConfig.save_every = None (use compile() for trajectories)")
@@ -365,13 +414,29 @@ def _segmented(config: SimConfig, batched: bool, target: int, devices: tuple | N
         step = eng.make_step(p, config)
         return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, _steps(seg, indexed), length=seg)[0]
 
+    def advance_rest(p, rest, n):
+        out = advance(p, (n,) + tuple(rest))
+        return out[1:], out[0]
+
     def finish(carry):
         x, acc, status, t_fail = eng.unpack(carry, config)
         return SimResult(finalize(acc, config.dt, config.space, config.metrics), status, t_fail, x, None)
 
     fns = (start, advance, finish)
     if batched:
-        fns = tuple(_over_devices(_batch(f, config, devices), devices) for f in fns)
+        # The step counter (carry[0]) is one for the whole batch, as in the unsegmented loop:
+        # each segment takes it from the batched carry's first setting, so that the time and
+        # what depends on it and on shared parameters alone is computed once, as there.
+        in_rest = _batch(advance_rest, config, devices, (ax or 0, 0, None))
+
+        def advance_batch(p, carry):
+            rest, n = in_rest(p, carry[1:], carry[0][0])
+            return (n,) + tuple(rest)
+
+        advance_batch.__name__ = advance_batch.__qualname__ = "advance"  # the program's name, batched or not
+        specs = ((ax,), (ax, 0), (0,)) if ax is not None else (None,) * 3
+        fns = (_batch(start, config, devices, specs[0]), advance_batch, _batch(finish, config, devices, specs[2]))
+        fns = tuple(_over_devices(f, devices, a) for f, a in zip(fns, specs))
     elif devices is not None:
         raise ValueError("compile_segmented: devices needs batched=True")
     engine = _codegen_engine(config, batched)
@@ -404,8 +469,8 @@ def simulate(params: Params, config: SimConfig = SimConfig()) -> SimResult:
     return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
-def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None) -> SimResult:
-    """Simulate a batch: every leaf of ``params`` carries a leading batch axis B.
+def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None, in_axes=0) -> SimResult:
+    """Simulate a batch: every batched leaf of ``params`` carries a leading batch axis B.
 
     One ``jit(vmap(scan))``; a failing setting never affects the others.
 
@@ -415,20 +480,31 @@ def simulate_batch(params: Params, config: SimConfig = SimConfig(), devices=None
         batch is padded with copies of its last setting to :data:`SINGLE_AS_BATCH` or more
         settings per device, run over them in one program (:func:`compile`), and the padding
         dropped: the results equal one device's bit for bit.
+      in_axes: ``0`` (every leaf batched) or a pytree of ``0``/``None`` of the parameters'
+        structure (:func:`smojax.batch_axes`): leaves marked ``None`` hold one setting's value,
+        shared by the whole batch, and what depends on them alone is computed once per step
+        (faster; the last bits differ from a batch that repeats them: :mod:`smojax.engine.axes`).
+
+    Raises:
+      ValueError: for an ``in_axes`` of another structure or with leaves other than
+        ``0``/``None``, or batched leaves of different leading sizes (the leaf named).
     """
     params = strong_floats(params)  # one compiled program whether a leaf was written weakly typed or not
+    ax = axes.normalise(in_axes)
+    size = axes.batch_size(params, ax)
     if devices is None:
-        return compile(config, True)(params)
+        return compile(config, True, in_axes=ax or 0)(params)
     if isinstance(devices, str) and devices != "all":
         raise ValueError(f"simulate_batch: devices: got {devices!r}; allowed: None, 'all' or a sequence of devices")
     devices = tuple(jax.devices()) if isinstance(devices, str) else tuple(devices)
     if not devices:
         raise ValueError("simulate_batch: devices: got an empty sequence; allowed: None, 'all' or devices")
-    size = jax.tree_util.tree_leaves(params)[0].shape[0]
     pad = device_batch_size(size, len(devices)) - size
     if pad:
-        params = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), params)
-    out = compile(config, True, devices if len(devices) > 1 else None)(shard(params, devices))
+        marks = iter(axes.flags(params, ax or 0))
+        params = jax.tree_util.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if next(marks) else x, params)
+    out = compile(config, True, devices if len(devices) > 1 else None, ax or 0)(shard(params, devices, ax or 0))
     return jax.tree_util.tree_map(lambda x: x[:size], out) if pad else out
 
 

@@ -19,21 +19,44 @@ from typing import Callable
 import jax
 import numpy as np
 
+from smojax.engine import axes
 from smojax.engine.params import Params
 from smojax.engine.simulate import compile as compile_run
 from smojax.engine.simulate import compile_segmented, device_batch_size, shard
 from smojax.studies.chunks import chunk_path, manifest, remove_stale_tmp, write_json_atomic, write_npz_atomic
 from smojax.studies.files import ConfigError
-from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size
+from smojax.studies.plan import Sweep, build_batch, chunk_rows, config_for, default_chunk_size, param_axes
 from smojax.studies.store import init_zarr, write_region
 
 # each call's batch: the chunk padded to a multiple of the devices, two settings or more each
 device_chunk_size = device_batch_size
 
 
-def _on_devices(batch: Params, dtype) -> tuple[Params, tuple]:
+def _shared(batch: Params, in_axes) -> Params:
+    """``batch`` with each leaf that ``in_axes`` shares (``None``) reduced to its one value.
+
+    Raises:
+      RuntimeError: if such a leaf differs between the settings (the plan and the batch disagree).
+    """
+    if isinstance(in_axes, int):
+        return batch
+    names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(batch)[0]]
+    marks = axes.flags(batch, in_axes)
+    leaves, treedef = jax.tree_util.tree_flatten(batch)
+    out = []
+    for name, x, b in zip(names, leaves, marks):
+        if not b:
+            if not np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=True):
+                raise RuntimeError(f"sweep batch: leaf {name} is shared by the plan but differs between settings")
+            x = x[0]
+        out.append(x)
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _on_devices(batch: Params, dtype, in_axes=0) -> tuple[Params, tuple]:
     """``batch`` (host arrays, floats in ``dtype``) sharded along its setting axis over the local
-    devices, one equal slice each, and those devices.
+    devices, one equal slice each (the leaves ``in_axes`` shares copied whole to each), and
+    those devices.
 
     The program that runs it (``compile(..., devices=...)``) runs on every device the
     single-device program on its slice, so a setting's results do not depend on the device
@@ -42,7 +65,7 @@ def _on_devices(batch: Params, dtype) -> tuple[Params, tuple]:
     devices = tuple(jax.devices())
     batch = jax.tree_util.tree_map(
         lambda x: np.asarray(x, dtype=dtype) if np.issubdtype(np.asarray(x).dtype, np.floating) else np.asarray(x), batch)
-    return shard(batch, devices), (devices if len(devices) > 1 else None)
+    return shard(_shared(batch, in_axes), devices, in_axes), (devices if len(devices) > 1 else None)
 
 
 def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, config=None,
@@ -64,16 +87,17 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     # only the metrics returned are accumulated (the same values, less work per step)
     cfg = dataclasses.replace(config or config_for(sw, combo), metrics=keep)
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
-    batch, devices = _on_devices(build_batch(sw, padded), np.dtype(cfg.dtype))
+    in_axes = param_axes(sw)  # the leaves no axis varies: shared, computed once per step for the batch
+    batch, devices = _on_devices(build_batch(sw, padded), np.dtype(cfg.dtype), in_axes)
     if on_progress is not None and cfg.save_every is None:
-        seg = compile_segmented(cfg, batched=True, devices=devices)
+        seg = compile_segmented(cfg, batched=True, devices=devices, in_axes=in_axes)
         carry = seg.start(batch)
         for _ in range(seg.n_segments):
             carry = jax.block_until_ready(seg.advance(batch, carry))
             on_progress(n / seg.n_segments)
         res = seg.finish(carry)
     else:
-        res = compile_run(cfg, batched=True, devices=devices)(batch)
+        res = compile_run(cfg, batched=True, devices=devices, in_axes=in_axes)(batch)
         if on_progress is not None:
             jax.block_until_ready(res)
             on_progress(float(n))

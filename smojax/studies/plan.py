@@ -299,6 +299,27 @@ def build_batch(sw: Sweep, rows: np.ndarray) -> Params:
     return batch
 
 
+def varied_leaves(sw: Sweep) -> tuple[str, ...]:
+    """The parameter leaves that differ between the settings of ``sw`` (``"group.leaf"``): those its
+    array axes write, and ``init.q0`` where an axis sets a task-space initial position. Every
+    other leaf holds the base setting's value in every setting."""
+    out = [ax.leaf for ax in sw.spec.axes if not (ax.leaf in VIRTUAL_LEAVES or ax.static)]
+    if _uses_x(sw):
+        out.append("init.q0")
+    return tuple(dict.fromkeys(out))
+
+
+def param_axes(sw: Sweep):
+    """The ``in_axes`` of ``sw``'s batches (:func:`smojax.batch_axes`): ``0`` at the leaves its
+    settings vary (:func:`varied_leaves`), ``None`` (shared by the whole batch) elsewhere; ``0``
+    everywhere for a sweep that varies none. The same for every chunk, so a setting's bits do
+    not depend on the chunking, the shard or the device count."""
+    from smojax.engine.axes import batch_axes
+
+    varied = varied_leaves(sw)
+    return batch_axes(sw.base, varied) if varied else 0
+
+
 def default_chunk_size(sw: Sweep, n_devices: int) -> int:
     """Settings per chunk from the memory budget (a multiple of the device count)."""
     if sw.spec.chunk_size:
