@@ -9,8 +9,9 @@
 # has JAX with CUDA, for a machine without a package index), with this checkout on PYTHONPATH,
 # and first lists what it lacks of smojax's dependencies. Then it prints the device and runs
 #   benchmarks/throughput.py --quick --no-reference --json OUTDIR/throughput_gpu.json
-#   smojax sweep benchmarks/sweep_10k.toml            --out OUTDIR/sweep_10k   --quiet --no-plot
-#   smojax sweep benchmarks/sweep_10k_components.toml --out OUTDIR/sweep_10k_c --quiet --no-plot
+#   smojax sweep benchmarks/sweep_10k.toml           --out OUTDIR/sweep_10k   --quiet --no-plot
+#   smojax sweep benchmarks/sweep_10k_reference.toml --out OUTDIR/sweep_10k_r --quiet --no-plot
+# (sweep_10k with the engine its file leaves to "auto": the component form; then in pair arrays)
 # each under its own time limit (240, 120 and 120 s), and writes OUTDIR/gpu.json: the card's
 # name, each part's exit status and wall time, the throughput records. A part that fails or
 # runs out of time is recorded as such and the others still run. Designed to finish in under
@@ -65,8 +66,8 @@ part() {  # part NAME LIMIT_S COMMAND...: run, and record "NAME STATUS SECONDS" 
 rm -f "$out/parts.txt"
 part throughput 240 "$py" benchmarks/throughput.py --quick --no-reference --json "$out/throughput_gpu.json"
 part sweep_10k 120 "$py" -m smojax.cli sweep benchmarks/sweep_10k.toml --out "$out/sweep_10k" --quiet --no-plot
-part sweep_10k_components 120 "$py" -m smojax.cli sweep benchmarks/sweep_10k_components.toml \
-  --out "$out/sweep_10k_c" --quiet --no-plot
+part sweep_10k_reference 120 "$py" -m smojax.cli sweep benchmarks/sweep_10k_reference.toml \
+  --out "$out/sweep_10k_r" --quiet --no-plot
 "$py" - "$out" <<'PY'
 import json, os, sys
 out = sys.argv[1]

@@ -133,3 +133,23 @@ def test_a_shared_sweep_in_the_component_form_is_the_same_on_one_and_three_devic
     for k in out["one"].data_vars:
         np.testing.assert_array_equal(out["one"][k].values, out["three"][k].values)
 
+
+def _engine_of(tmp_path, config, axes_text='[[axes]]\npath = "task.k4c"\nlogspace = [0.1, 10.0, 100]\n'):
+    f = tmp_path / "e.toml"
+    f.write_text(f'[sweep]\nscenario = "s1"\n[config]\n{config}\n{axes_text}')
+    sw = plan.load(str(f))
+    return sw.config.engine, tuple(c.engine for c in sw.configs)
+
+
+def test_a_sweep_file_runs_the_component_form_where_its_work_repays_the_compilation(tmp_path):
+    """``config.engine = "auto"`` (the default): settings x steps >= 1e7 -> the component form."""
+    assert plan.AUTO_COMPONENTS_WORK == 1e7
+    assert _engine_of(tmp_path, "horizon = 100.0\ndt = 1e-3") == ("components", ())  # 100 x 1e5 steps = 1e7
+    assert _engine_of(tmp_path, "horizon = 99.0\ndt = 1e-3") == ("reference", ())  # 9.9e6
+    assert _engine_of(tmp_path, 'horizon = 99.0\ndt = 1e-3\nengine = "auto"') == ("reference", ())
+    assert _engine_of(tmp_path, 'horizon = 100.0\ndt = 1e-3\nengine = "reference"') == ("reference", ())
+    assert _engine_of(tmp_path, 'horizon = 1.0\nengine = "components"') == ("components", ())
+    static = '[[axes]]\npath = "config.engine"\nvalues = ["reference", "components"]\n'
+    assert _engine_of(tmp_path, "horizon = 100.0\ndt = 1e-3", static)[1] == ("reference", "components")
+    with pytest.raises(plan.ConfigError, match=r"engine.*'fast'.*auto"):
+        _engine_of(tmp_path, 'horizon = 1.0\nengine = "fast"')

@@ -33,6 +33,11 @@ from smojax.studies.files import ConfigError, SweepSpec
 from smojax.studies.plugins import load_plugins
 
 VIRTUAL_LEAVES = {"init.x_a": (2,), "init.x_b": (2,)}  # task-space initial positions [m]
+# config.engine = "auto" (a sweep file's default): the component form from this many
+# setting-steps (settings x steps, all combinations) up, the pair-array form below, where the
+# component form's longer compilation costs more than its faster steps save (measured:
+# docs/performance.md, "Shared parameters, and the sweeps' engine")
+AUTO_COMPONENTS_WORK = 1e7
 _MARGIN = 1e-3  # required distance of an initial position from the reach boundary [m]
 
 
@@ -56,7 +61,7 @@ def allowed_config() -> dict:
         "gravity": GRAVITY_FORMS,
         "sign": SIGNS,
         "dtype": DTYPES,
-        "engine": ENGINES,
+        "engine": ENGINES + ("auto",),
         "codegen": CODEGENS,
     }
 
@@ -187,10 +192,24 @@ def _impairment_config(spec: SweepSpec) -> dict:
     return over
 
 
+def _auto_engine(sw: Sweep) -> Sweep:
+    """``sw`` with ``config.engine = "auto"`` (or unset) resolved: ``"components"`` when its
+    settings times steps reach :data:`AUTO_COMPONENTS_WORK`, else ``"reference"``. Decided by
+    the file alone, so every chunk, shard and device count of a sweep runs the same engine."""
+    cfgs = sw.configs or (sw.config,)
+    work = sum(sw.combo_size * c.n_steps for c in cfgs)
+    engine = "components" if work >= AUTO_COMPONENTS_WORK else "reference"
+    pick = lambda c: dataclasses.replace(c, engine=engine)  # noqa: E731
+    return dataclasses.replace(sw, config=pick(sw.config), configs=tuple(pick(c) for c in sw.configs))
+
+
 def resolve(spec: SweepSpec) -> Sweep:
     """Build the base setting and static config of a validated spec; check reachability."""
     file = spec.file
     spec = dataclasses.replace(spec, config=_impairment_config(spec))
+    auto = spec.config.get("engine", "auto") == "auto" and not any(a.path == "config.engine" for a in spec.axes)
+    if auto:
+        spec = dataclasses.replace(spec, config={k: v for k, v in spec.config.items() if k != "engine"})
     try:
         p, cfg = scenario(spec.scenario, **spec.config)
     except ValueError as e:
@@ -222,7 +241,7 @@ def resolve(spec: SweepSpec) -> Sweep:
                           "for the whole sweep (remove the config.dt/config.horizon axis or save_every)")
     sw = Sweep(spec, base, cfg, tuple(warn), tuple(configs) if static_axes else ())
     _check_reachable(sw)
-    return sw
+    return _auto_engine(sw) if auto else sw
 
 
 def config_for(sw: Sweep, combo: int) -> SimConfig:
