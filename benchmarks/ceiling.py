@@ -13,6 +13,9 @@ Compared in one process:
   setting, one outer ``vmap``; metrics and status included), and ``engine_components``: the
   step in component form (``SimConfig(engine="components")``), both with the default
   ``codegen = "reproducible"``; ``engine_components[xla]`` with XLA's default code generation;
+  ``engine_components[shared]``: the component form with one parameter set for the batch
+  (only the initial state batched: ``in_axes``, :func:`smojax.batch_axes`; the hand-written
+  rows below broadcast their parameters to the batch, so this row can pass their ceiling);
 * ``xla_scalar``: the hand-written step of ``benchmarks/_reference.py`` (scalar components,
   no metrics) traced with ``jax.numpy`` instead of NumPy and run in one ``jit(scan)``, in
   three layouts of each component: ``(B,)`` per robot (struct of arrays), ``(B, 2)`` (the
@@ -25,7 +28,10 @@ Compared in one process:
   (``[2B]``: both robots in every kernel);
 * ``numpy``: the same hand-written step on NumPy arrays (single-threaded).
 
-Each row also reports its fraction of the ceiling: the fastest of the tuned rows.
+Each row also reports its fraction of the ceiling: the fastest of the tuned rows. The tuned
+rows ``[2B,shared]`` and ``[B,shared]`` hold one parameter set for the batch (``(2, 1)`` per
+parameter, broadcast by the arithmetic); the rows named ``shared`` are measured against the
+fastest of every tuned row, shared or not (the shared-parameter ceiling).
 Also printed: XLA's op statistics of the optimised step (fusions, batched dots,
 reductions, and the number of sine/cosine/power ops after fusion, i.e. with XLA's
 duplication into consumer fusions).
@@ -52,7 +58,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
-from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
+from smojax import batch_axes, broadcast_params, scenario, simulate_batch  # noqa: E402
 from smojax import compile as compile_run  # noqa: E402
 from smojax.engine.codegen import jit as jit_codegen  # noqa: E402
 
@@ -89,20 +95,29 @@ def _best(f, args, reps=3) -> float:
     return best
 
 
-def bench_engine(B, dtype, n, engine="reference", codegen="reproducible"):
+def bench_engine(B, dtype, n, engine="reference", codegen="reproducible", shared=False):
     p, cfg = scenario("joint", horizon=n * DT, dt=DT, integrator="semi_implicit", dtype=dtype,
                       plant_errors=False, saturation=False, engine=engine, codegen=codegen)
     bp = broadcast_params(p, B)
-    w = _best(lambda q: simulate_batch(q, cfg), (bp,))
-    return B * n / w, _hlo_stats(compile_run(cfg, batched=True).lower(bp).compile())
+    in_axes = 0
+    if shared:
+        in_axes = batch_axes(p, ("init.q0", "init.qd0"))
+        bp = jax.tree_util.tree_map(lambda full, one, a: full if a == 0 else jnp.asarray(one, full.dtype),
+                                    bp, p, in_axes, is_leaf=lambda x: x is None)
+    w = _best(lambda q: simulate_batch(q, cfg, in_axes=in_axes), (bp,))
+    return B * n / w, _hlo_stats(compile_run(cfg, batched=True, in_axes=in_axes).lower(bp).compile())
 
 
-def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla"):
+def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=False):
     m = _jax_reference(pow_explog=tuned)
     p, _ = scenario("joint")
     P = [np.asarray(x, dtype) for x in ref.params_from(p)]
     s = [np.asarray(x, dtype) for x in ref.initial_state(p, B, dtype)]
-    if layout == "B":
+    if shared:  # one parameter set for the batch: (2, 1) per parameter, broadcast by the arithmetic
+        P = tuple(jnp.asarray(x)[:, None] for x in P)
+        S = tuple(jnp.asarray(x) for x in s) if layout == "B" else tuple(
+            jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 0) for i in range(6))
+    elif layout == "B":
         P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in P)
         S = tuple(jnp.asarray(x) for x in s)
     elif layout == "B2":
@@ -165,6 +180,8 @@ def main():
             rows.append(("engine",) + bench_engine(B, dtype_name, args.steps))
             rows.append(("engine_components",) + bench_engine(B, dtype_name, args.steps, "components"))
             rows.append(("engine_components[xla]",) + bench_engine(B, dtype_name, args.steps, "components", "xla"))
+            rows.append(("engine_components[shared]",) + bench_engine(B, dtype_name, args.steps, "components",
+                                                                      shared=True))
             for layout in ("B", "B2", "2B"):
                 rows.append((f"xla_scalar[{layout}]",) + bench_xla_scalar(B, dtype, args.steps, layout))
             rows.append(("xla_scalar_tuned[2B]",) + bench_xla_scalar(B, dtype, args.steps, "2B", tuned=True))
@@ -172,13 +189,22 @@ def main():
             rows.append(("xla_scalar_tuned[B,reproducible]",)
                         + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True, codegen="reproducible"))
             ceiling = max(r[1] for r in rows[-3:])  # the fastest tuned formulation and code generation
+            rows.append(("xla_scalar_tuned[2B,shared]",) + bench_xla_scalar(B, dtype, args.steps, "2B", tuned=True,
+                                                                             shared=True))
+            rows.append(("xla_scalar_tuned[B,shared]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True,
+                                                                           shared=True))
+            # rows with one parameter set for the batch against the fastest such hand-written row
+            ceiling_shared = max(ceiling, max(r[1] for r in rows[-2:]))
             for impl, rate, stats in rows:
+                top = ceiling_shared if "shared" in impl else ceiling
                 records.append({"impl": impl, "dtype": dtype_name, "batch": B, "integrator": "semi_implicit",
                                 "setting_steps_per_s": rate, "ratio_to_numpy": rate / base,
-                                "fraction_of_ceiling": rate / ceiling, **stats})
+                                "fraction_of_ceiling": rate / top, "ceiling_params": "shared" if "shared" in impl
+                                else "batched", **stats})
                 st = ", ".join(f"{k} {v}" for k, v in stats.items())
                 print(f"{dtype_name} B={B:5d} {impl:20s} {rate:9.3g} setting-steps/s  {rate / base:5.2f}x numpy  "
-                      f"{rate / ceiling:4.2f} of the ceiling  {st}", flush=True)
+                      f"{rate / top:4.2f} of the {'shared-parameter ' if 'shared' in impl else ''}ceiling  {st}",
+                      flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(records, f, indent=2)

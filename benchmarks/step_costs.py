@@ -39,7 +39,12 @@ first variant):
   workload, f64 and f32; on all devices of the process, sharded, when ``XLA_FLAGS`` gives
   several), and S1's rate in one pass against the batch size;
 * ``segments``: one 5000-setting chunk of ``benchmarks/sweep_10k_components.toml`` on all host
-  devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost).
+  devices in one piece and in 20 and 5 time segments (what the progress bar's segments cost);
+* ``shared``: every parameter leaf batched against only the swept ones (``in_axes``,
+  :func:`smojax.batch_axes`): S1 with ``task.k4c`` and ``task.k5`` batched (sweep_10k's axes, its
+  ``[metrics] keep``, dt = 2 ms) and the joint workload with its initial state batched, both step
+  forms, B = 64 / 2560 / 8192, as smojax compiles them (rows, tiles); and whether the two agree
+  to rounding.
 
 Every part but ``segments`` and ``devices`` runs on one host device (unless ``XLA_FLAGS`` says otherwise).
 The parts other than ``kinds``, ``tiles``, ``segments`` and ``devices`` compile the step on one
@@ -557,9 +562,43 @@ def part_tiles(rounds):
     _print("one pass, s1 float64, by batch size", rates)
 
 
+def part_shared(rounds):
+    """Every leaf batched against the swept leaves alone, shared parameters (``in_axes``)."""
+    from smojax import batch_axes, get_leaf, set_leaf
+
+    for name, batched in (("s1", ("task.k4c", "task.k5")), ("joint", ("init.q0", "init.qd0"))):
+        for engine in ("components", "reference"):
+            for b in (64, 2560, 8192):
+                kw = dict(dt=2e-3, metrics=SWEEP_10K_KEEP) if name == "s1" else dict(dt=1e-3)
+                n = int(min(1000, max(100, 4e6 // b)))
+                p, c = scenario(name, horizon=n * kw["dt"], engine=engine, plant_errors=False, saturation=False, **kw)
+                axes = batch_axes(p, batched)
+                rng = np.random.default_rng(0)
+                full = broadcast_params(p, b)
+                for leaf in batched:  # distinct settings: each batched leaf scaled by 0.5-1.5
+                    x = np.asarray(get_leaf(full, leaf))
+                    full = set_leaf(full, leaf, jnp.asarray(x * rng.uniform(0.5, 1.5, (b,) + (1,) * (x.ndim - 1))))
+                shared = jax.tree_util.tree_map(lambda f, one, a: f if a == 0 else jnp.asarray(one, f.dtype),
+                                                full, p, axes, is_leaf=lambda x: x is None)
+                sim._cached.cache_clear()
+                f_full, f_shared = sim.compile(c, True), sim.compile(c, True, in_axes=axes)
+                a, s_ = (jax.tree_util.tree_leaves(f(x).final) for f, x in ((f_full, full), (f_shared, shared)))
+                rel = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y))) / (np.max(np.abs(np.asarray(x))) + 1e-300))
+                          for x, y in zip(a, s_))  # per leaf, relative to the leaf's largest magnitude
+                best = {}
+                for _ in range(rounds):
+                    for k, f, x in (("every leaf batched", f_full, full), ("shared", f_shared, shared)):
+                        t0 = time.perf_counter()
+                        jax.block_until_ready(f(x))
+                        best[k] = max(best.get(k, 0.0), b * n / (time.perf_counter() - t0))
+                _print(f"shared, {name} {engine} B={b} (final state: largest difference {rel:.1e} of a leaf's scale)", best)
+                sim._cached.cache_clear()
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "kinds": part_kinds, "options": part_options, "rates": part_rates,
          "bits": part_bits, "segments": part_segments, "outputs": part_outputs, "metrics": part_metrics, "devices": part_devices,
-         "build": part_build, "optlevel": part_optlevel, "simulate": part_simulate, "tiles": part_tiles}
+         "build": part_build, "optlevel": part_optlevel, "simulate": part_simulate, "tiles": part_tiles,
+         "shared": part_shared}
 
 
 def main():

@@ -13,7 +13,10 @@ semi-implicit scheme, ``0.1 ms`` for Euler and RK4 (their measured stability lim
   at B = 1, 64, 1024, 8192, float32 and float64, each integrator, with the default engine
   (the step in pair arrays) and with ``engine="components"`` (the step in component form),
   each on one host device and, the batch sharded over them in one program as the sweep
-  executor runs it, on all;
+  executor runs it, on all; and the component form with the parameters shared by the batch
+  (``smojax_components_shared``: only the initial state batched, ``in_axes`` of
+  :func:`smojax.batch_axes`, as the NumPy and numba references hold one parameter set for
+  the whole batch and as a sweep shares the leaves its axes do not vary);
 * ``numpy``: the same step written out by hand and vectorised over the batch
   (``benchmarks/_reference.py``; no metrics);
 * ``numba``: that code compiled with ``numba.njit(parallel=True)``, when numba is installed
@@ -49,7 +52,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
-from smojax import broadcast_params, scenario, simulate  # noqa: E402
+from smojax import batch_axes, broadcast_params, scenario, simulate  # noqa: E402
 from smojax.engine.simulate import _ENGINES, shard  # noqa: E402
 from smojax.engine.simulate import compile as sim_compile  # noqa: E402
 
@@ -84,17 +87,26 @@ def check_reference():
 CODEGEN = "reproducible"  # SimConfig.codegen of every smojax row (--codegen)
 
 
-def bench_smojax(batch, dtype, integrator, quick, all_devices=False, engine="reference"):
+SHARED_BATCHED = ("init.q0", "init.qd0")  # the leaves batched in the shared rows: the initial state
+
+
+def bench_smojax(batch, dtype, integrator, quick, all_devices=False, engine="reference", shared=False):
     n = _steps_for(batch, quick)
     # as a sweep compiles it when the file never sets the plant-error or saturation leaves
     p, cfg = scenario("joint", horizon=n * DT[integrator], dt=DT[integrator], integrator=integrator, dtype=dtype,
                       plant_errors=False, saturation=False, engine=engine, codegen=CODEGEN)
-    bp = broadcast_params(p, batch)
+    if shared:  # one parameter set for the batch, as the references hold it; the initial states batched
+        in_axes = batch_axes(p, SHARED_BATCHED)
+        bp = broadcast_params(p, batch)
+        bp = jax.tree_util.tree_map(lambda full, one, a: full if a == 0 else jnp.asarray(one, full.dtype),
+                                    bp, p, in_axes, is_leaf=lambda x: x is None)
+    else:
+        in_axes, bp = 0, broadcast_params(p, batch)
     # all devices: the sweep executor's layout, the batch sharded over every host device in one
     # program (smojax.compile(..., devices=...)), each device running the single-device arithmetic
     devices = tuple(jax.devices()) if all_devices and len(jax.devices()) > 1 else None
-    f = sim_compile(cfg, True, devices)
-    x = shard(bp, devices or (jax.devices()[0],))
+    f = sim_compile(cfg, True, devices, in_axes)
+    x = shard(bp, devices or (jax.devices()[0],), in_axes)
     run = lambda: jax.block_until_ready(f(x))  # noqa: E731
     t0 = time.perf_counter()
     run()
@@ -216,6 +228,9 @@ def main():
                 sc = bench_smojax(B, dtype_name, integ, args.quick, engine="components")
                 records.append({"impl": "smojax_components", "devices": 1, "codegen": CODEGEN, **row, **sc,
                                 "peak_rss_mb": _peak_mb()})
+                ss = bench_smojax(B, dtype_name, integ, args.quick, engine="components", shared=True)
+                records.append({"impl": "smojax_components_shared", "devices": 1, "codegen": CODEGEN, **row, **ss,
+                                "peak_rss_mb": _peak_mb()})
                 alls = ""
                 if n_dev > 1 and B % n_dev == 0:
                     sa = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True)
@@ -224,7 +239,12 @@ def main():
                     sca = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True, engine="components")
                     records.append({"impl": "smojax_components", "devices": n_dev, "codegen": CODEGEN, **row, **sca,
                                     "peak_rss_mb": _peak_mb()})
-                    alls = f", on {n_dev} devices {sa['setting_steps_per_s']:.3g} / {sca['setting_steps_per_s']:.3g}"
+                    ssa = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True, engine="components",
+                                       shared=True)
+                    records.append({"impl": "smojax_components_shared", "devices": n_dev, "codegen": CODEGEN, **row,
+                                    **ssa, "peak_rss_mb": _peak_mb()})
+                    alls = (f", on {n_dev} devices {sa['setting_steps_per_s']:.3g} / {sca['setting_steps_per_s']:.3g}"
+                            f" / shared {ssa['setting_steps_per_s']:.3g}")
                 if args.no_reference:
                     base, nb = float("nan"), None
                 else:
@@ -236,7 +256,8 @@ def main():
                         records.append({"impl": "numba", **row, **nb})
                 ratio = f"{s['setting_steps_per_s'] / base:6.2f}x numpy"
                 nbs = f", numba {nb['setting_steps_per_s']:.3g}" if nb else ""
-                cratio = f"{sc['setting_steps_per_s'] / base:.2f}x"
+                cratio = (f"{sc['setting_steps_per_s'] / base:.2f}x; shared {ss['setting_steps_per_s']:.3g}, "
+                          f"{ss['setting_steps_per_s'] / base:.2f}x")
                 print(f"{dtype_name} {integ:13s} B={B:5d}: smojax {s['setting_steps_per_s']:.3g} setting-steps/s "
                       f"({ratio}{nbs}; components {sc['setting_steps_per_s']:.3g}, {cratio}{alls}), "
                       f"compile {s['compile_s']:.1f} / {sc['compile_s']:.1f} s, "
