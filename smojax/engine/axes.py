@@ -7,8 +7,9 @@ setting and per step; unbatched (``in_axes=None`` for those leaves, as :func:`ja
 takes it), what depends on shared leaves alone (the disturbances' and the S1/S2 torque's
 sines of ``t``, the derived dynamic parameters, products of gains) is computed once per step
 for the whole batch. Measured on S1 in the component form (sweep_10k's step, one core,
-B = 2560): 1.42x the setting-steps per second with ``task.k4c`` and ``task.k5`` batched and
-the rest shared, against every leaf batched (docs/performance.md, "Shared parameters").
+B = 2560): 1.41x the setting-steps per second with ``task.k4c`` and ``task.k5`` batched and
+the rest shared, against every leaf batched (``python benchmarks/step_costs.py --part
+shared``; docs/performance.md, "Shared parameters, and the sweeps' engine").
 
 The last bits of a setting's results depend on which leaves are shared (a shared value is
 computed in scalar code, a batched one in the vector loop), not on the batch size, the
