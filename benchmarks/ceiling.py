@@ -59,6 +59,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
 from smojax import batch_axes, broadcast_params, scenario, simulate_batch  # noqa: E402
+from smojax.engine.axes import take_shared  # noqa: E402
 from smojax import compile as compile_run  # noqa: E402
 from smojax.engine.codegen import jit as jit_codegen  # noqa: E402
 
@@ -102,8 +103,7 @@ def bench_engine(B, dtype, n, engine="reference", codegen="reproducible", shared
     in_axes = 0
     if shared:
         in_axes = batch_axes(p, ("init.q0", "init.qd0"))
-        bp = jax.tree_util.tree_map(lambda full, one, a: full if a == 0 else jnp.asarray(one, full.dtype),
-                                    bp, p, in_axes, is_leaf=lambda x: x is None)
+        bp = take_shared(bp, in_axes)
     w = _best(lambda q: simulate_batch(q, cfg, in_axes=in_axes), (bp,))
     return B * n / w, _hlo_stats(compile_run(cfg, batched=True, in_axes=in_axes).lower(bp).compile())
 

@@ -565,6 +565,7 @@ def part_tiles(rounds):
 def part_shared(rounds):
     """Every leaf batched against the swept leaves alone, shared parameters (``in_axes``)."""
     from smojax import batch_axes, get_leaf, set_leaf
+    from smojax.engine.axes import take_shared
 
     for name, batched in (("s1", ("task.k4c", "task.k5")), ("joint", ("init.q0", "init.qd0"))):
         for engine in ("components", "reference"):
@@ -578,8 +579,7 @@ def part_shared(rounds):
                 for leaf in batched:  # distinct settings: each batched leaf scaled by 0.5-1.5
                     x = np.asarray(get_leaf(full, leaf))
                     full = set_leaf(full, leaf, jnp.asarray(x * rng.uniform(0.5, 1.5, (b,) + (1,) * (x.ndim - 1))))
-                shared = jax.tree_util.tree_map(lambda f, one, a: f if a == 0 else jnp.asarray(one, f.dtype),
-                                                full, p, axes, is_leaf=lambda x: x is None)
+                shared = take_shared(full, axes)
                 sim._cached.cache_clear()
                 f_full, f_shared = sim.compile(c, True), sim.compile(c, True, in_axes=axes)
                 a, s_ = (jax.tree_util.tree_leaves(f(x).final) for f, x in ((f_full, full), (f_shared, shared)))

@@ -53,6 +53,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _reference as ref  # noqa: E402
 
 from smojax import batch_axes, broadcast_params, scenario, simulate  # noqa: E402
+from smojax.engine.axes import take_shared  # noqa: E402
 from smojax.engine.simulate import _ENGINES, shard  # noqa: E402
 from smojax.engine.simulate import compile as sim_compile  # noqa: E402
 
@@ -97,9 +98,7 @@ def bench_smojax(batch, dtype, integrator, quick, all_devices=False, engine="ref
                       plant_errors=False, saturation=False, engine=engine, codegen=CODEGEN)
     if shared:  # one parameter set for the batch, as the references hold it; the initial states batched
         in_axes = batch_axes(p, SHARED_BATCHED)
-        bp = broadcast_params(p, batch)
-        bp = jax.tree_util.tree_map(lambda full, one, a: full if a == 0 else jnp.asarray(one, full.dtype),
-                                    bp, p, in_axes, is_leaf=lambda x: x is None)
+        bp = take_shared(broadcast_params(p, batch), in_axes)
     else:
         in_axes, bp = 0, broadcast_params(p, batch)
     # all devices: the sweep executor's layout, the batch sharded over every host device in one

@@ -114,7 +114,7 @@ def test_a_sweep_shares_the_leaves_no_axis_varies(tmp_path):
     assert np.shape(shared.gains.task.k4c) == (6, 2) and np.shape(shared.init.q0) == (6, 2, 2)
     assert np.shape(shared.gains.task.k5) == np.shape(sw.base.gains.task.k5)
     broken = batch._replace(unc=batch.unc._replace(rel_H=batch.unc.rel_H + np.arange(6)[:, None]))
-    with pytest.raises(RuntimeError, match=r"leaf .*rel_H is shared by the plan but differs between settings"):
+    with pytest.raises(RuntimeError, match=r"the plan shares a leaf its settings vary: .*leaf .*rel_H is shared .* but differs between settings"):
         executor._shared(broken, plan.param_axes(sw))
 
 

@@ -141,7 +141,7 @@ def test_a_batch_gets_tiles_for_the_cores_each_device_has_and_its_float_size(mon
 
     got = []
     monkeypatch.setattr(smojax.engine.runtime, "available_cores", lambda: 8)
-    monkeypatch.setattr(rows, "in_rows", lambda fn, threads=1, float_bytes=8: got.append((threads, float_bytes)))
+    monkeypatch.setattr(rows, "in_rows", lambda fn, threads=1, float_bytes=8, in_axes=None: got.append((threads, float_bytes)))
     c = smojax.SimConfig(engine="components", dtype="float32")
     simulate._batch(_one, c)
     simulate._batch(_one, c, devices=("d0", "d1"))

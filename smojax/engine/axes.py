@@ -26,6 +26,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
+import numpy as np
 
 
 class Axes(NamedTuple):
@@ -136,3 +137,26 @@ def batch_axes(params, leaves) -> object:
             raise ValueError(f"batch_axes: {name!r} is not a parameter leaf ({e})") from None
         marks = paths.set_leaf(marks, name, 0)
     return marks
+
+
+def take_shared(batch, in_axes):
+    """``batch`` (every leaf with the batch axis) with each leaf that ``in_axes`` shares (``None``)
+    reduced to its first setting's value: the input of a program compiled with ``in_axes``.
+
+    Raises:
+      ValueError: if such a leaf differs between the settings (it is not shared; named).
+    """
+    ax = normalise(in_axes)
+    if ax is None:
+        return batch
+    flat, treedef = jax.tree_util.tree_flatten_with_path(batch)
+    out = []
+    for (path, x), b in zip(flat, flags(batch, ax)):
+        if not b:
+            host = np.asarray(x)
+            if not np.array_equal(host, np.broadcast_to(host[:1], host.shape), equal_nan=True):
+                raise ValueError(f"batch: leaf {jax.tree_util.keystr(path)} is shared (in_axes None) "
+                                 "but differs between settings")
+            x = x[0]
+        out.append(x)
+    return jax.tree_util.tree_unflatten(treedef, out)

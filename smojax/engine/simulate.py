@@ -321,8 +321,6 @@ def _batch(fn: Callable, cfg: SimConfig, devices: tuple | None = None, in_axes: 
             return jax.vmap(fn)
         return jax.vmap(fn, in_axes=tuple(axes.tree(a) if isinstance(a, axes.Axes) else a for a in in_axes))
     threads = max(1, runtime.available_cores() // len(devices or (None,)))
-    if in_axes is None:
-        return rows.in_rows(fn, threads, jnp.dtype(cfg.dtype).itemsize)
     return rows.in_rows(fn, threads, jnp.dtype(cfg.dtype).itemsize, in_axes=in_axes)
 
 

@@ -33,24 +33,16 @@ device_chunk_size = device_batch_size
 
 
 def _shared(batch: Params, in_axes) -> Params:
-    """``batch`` with each leaf that ``in_axes`` shares (``None``) reduced to its one value.
+    """``batch`` with each leaf that ``in_axes`` shares reduced to its one value
+    (:func:`smojax.engine.axes.take_shared`).
 
     Raises:
       RuntimeError: if such a leaf differs between the settings (the plan and the batch disagree).
     """
-    if isinstance(in_axes, int):
-        return batch
-    names = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(batch)[0]]
-    marks = axes.flags(batch, in_axes)
-    leaves, treedef = jax.tree_util.tree_flatten(batch)
-    out = []
-    for name, x, b in zip(names, leaves, marks):
-        if not b:
-            if not np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=True):
-                raise RuntimeError(f"sweep batch: leaf {name} is shared by the plan but differs between settings")
-            x = x[0]
-        out.append(x)
-    return jax.tree_util.tree_unflatten(treedef, out)
+    try:
+        return axes.take_shared(batch, in_axes)
+    except ValueError as e:
+        raise RuntimeError(f"sweep batch: the plan shares a leaf its settings vary: {e}") from None
 
 
 def _on_devices(batch: Params, dtype, in_axes=0) -> tuple[Params, tuple]:
