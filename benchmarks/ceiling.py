@@ -50,6 +50,10 @@ import types
 
 import jax
 
+sys.path.insert(0, os.path.dirname(__file__))
+import _kernels  # noqa: E402
+
+KERNELS = _kernels.setup()  # --cpu-kernels, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
@@ -169,6 +173,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300, help="steps per timed run (default 300)")
     ap.add_argument("--json", help="write the records to this file")
+    _kernels.add_option(ap)
     args = ap.parse_args()
     print(f"device: {jax.devices()[0].platform} x{len(jax.devices())}, cores: {os.cpu_count()}")
     records = []

@@ -19,6 +19,10 @@ cent (most within 2 %) where unpinned ones spread by 10 % or more, since neither
 tenants' load on the other cores nor the way XLA splits a kernel over threads moves it
 (docs/performance.md, "Measuring on one core").
 
+Each revision forms its CPU kernels as its CLI does by default (``smojax.use_cpu_kernels``
+where it has it, XLA's defaults before); ``--cpu-kernels KIND`` gives both the same kind (at a
+revision without the option, through the same ``XLA_FLAGS``).
+
 With ``--sweep FILE`` each process runs a whole sweep instead, ``smojax sweep FILE --out DIR
 --no-plot --no-compile-cache`` (with ``--quiet`` unless ``--progress``), on the host devices
 the CLI picks; printed: the wall times, their ratio before / after, and whether the two
@@ -43,9 +47,16 @@ ROWS = [(dtype, batch) for dtype in ("float64", "float32") for batch in (64, 102
 _CHILD = r"""
 import json, sys, time
 import jax
+import smojax
+engine, rows, kernels = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]
+if kernels == "cli":  # as the revision's CLI forms them
+    getattr(smojax, "use_cpu_kernels", lambda kind: kind)("fused")
+elif kernels != "plain":  # the flags themselves, at any revision
+    import os
+    os.environ["XLA_FLAGS"] += " --xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
+        " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
 jax.config.update("jax_enable_x64", True)
 from smojax import broadcast_params, scenario, simulate_batch
-engine, rows = sys.argv[1], json.loads(sys.argv[2])
 out = {}
 for dtype, batch in rows:
     n = int(min(3000, max(200, 2e6 // batch)))
@@ -70,9 +81,9 @@ def _pinned(cpu: int | None):
     return lambda: os.sched_setaffinity(0, {cpu})
 
 
-def _rates(src: str, engine: str, cpu: int | None = None) -> dict:
+def _rates(src: str, engine: str, cpu: int | None = None, kernels: str = "cli") -> dict:
     env = dict(os.environ, PYTHONPATH=src, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(ROWS)], env=env, cwd=src,
+    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(ROWS), kernels], env=env, cwd=src,
                          capture_output=True, text=True, timeout=1800, check=True, preexec_fn=_pinned(cpu))
     line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     return json.loads(line[len("RESULT "):])
@@ -87,12 +98,19 @@ print(f"{len(a.data_vars)} variables, bit for bit the same" if not diff else "di
 """
 
 
-def _sweep_wall(src: str, file: str, out: str, progress: bool) -> float:
+def _sweep_wall(src: str, file: str, out: str, progress: bool, kernels: str = "cli") -> float:
     """Wall seconds of ``smojax sweep FILE`` run from the tree ``src`` into ``out``."""
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=src)
     env.pop("XLA_FLAGS", None)  # the CLI's own choice of host devices
     cmd = [sys.executable, "-m", "smojax.cli", "sweep", file, "--out", out, "--no-plot", "--no-compile-cache"]
+    with open(os.path.join(src, "smojax", "cli.py")) as f:
+        has_option = "--cpu-kernels" in f.read()
+    if kernels != "cli" and has_option:
+        cmd += ["--cpu-kernels", kernels]
+    elif kernels not in ("cli", "plain"):  # a revision without the option: the flags themselves
+        env["XLA_FLAGS"] = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
+            " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
     t0 = time.perf_counter()
     subprocess.run(cmd + ([] if progress else ["--quiet"]), env=env, cwd=src, check=True, timeout=3600,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -105,7 +123,7 @@ def _compare_sweeps(before: str, after: str, args, tmp: str) -> None:
     outs = {k: os.path.join(tmp, f"out_{k}") for k in walls}
     for r in range(args.rounds):
         for k, src in (("before", before), ("after", after)):
-            walls[k].append(_sweep_wall(src, file, outs[k], args.progress))
+            walls[k].append(_sweep_wall(src, file, outs[k], args.progress, args.cpu_kernels))
         print(f"round {r + 1}: before {walls['before'][-1]:.1f} s, after {walls['after'][-1]:.1f} s, "
               f"before / after {walls['before'][-1] / walls['after'][-1]:.2f}", flush=True)
     same = subprocess.run([sys.executable, "-c", _SAME] + [os.path.join(outs[k], "results.nc") for k in walls],
@@ -134,6 +152,9 @@ def main():
     ap.add_argument("--json", default=None)
     ap.add_argument("--sweep", default=None, metavar="FILE", help="time this sweep file instead of the engine")
     ap.add_argument("--progress", action="store_true", help="with --sweep: show the progress bar (no --quiet)")
+    ap.add_argument("--cpu-kernels", default="cli", choices=("cli", "fused", "fused-fma", "plain"),
+                    help="XLA's CPU kernels at both revisions: each revision's CLI default (default), or one kind "
+                         "(smojax.use_cpu_kernels; at a revision without it, the same XLA_FLAGS)")
     ap.add_argument("--cpu", type=int, default=None, metavar="N",
                     help="run every engine process on CPU N alone (per-core rates, a few %% spread)")
     args = ap.parse_args()
@@ -160,7 +181,8 @@ def main():
                 return
             ratios = {f"{d} B={b}": [] for d, b in ROWS}
             for r in range(args.rounds):
-                b, a = _rates(before, args.engine, args.cpu), _rates(after, args.engine, args.cpu)
+                b, a = (_rates(before, args.engine, args.cpu, args.cpu_kernels),
+                        _rates(after, args.engine, args.cpu, args.cpu_kernels))
                 for k in ratios:
                     ratios[k].append(a[k] / b[k])
                 print(f"round {r + 1}: " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in ratios.items()), flush=True)

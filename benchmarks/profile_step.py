@@ -30,11 +30,16 @@ import gzip
 import json
 import os
 import re
+import sys
 import tempfile
 import time
 
 import jax
 
+sys.path.insert(0, os.path.dirname(__file__))
+import _kernels  # noqa: E402
+
+KERNELS = _kernels.setup()  # --cpu-kernels, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
@@ -174,6 +179,7 @@ def main():
     ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     ap.add_argument("--engine", default="reference", choices=["reference", "components"])
     ap.add_argument("--top", type=int, default=20)
+    _kernels.add_option(ap)
     args = ap.parse_args()
     p, cfg = scenario(args.scenario, horizon=args.steps * 1e-3, dt=1e-3, dtype=args.dtype,
                       plant_errors=False, saturation=False, engine=args.engine)

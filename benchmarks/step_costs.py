@@ -62,6 +62,10 @@ import time
 
 import jax
 
+sys.path.insert(0, os.path.dirname(__file__))
+import _kernels  # noqa: E402
+
+KERNELS = _kernels.setup()  # --cpu-kernels, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
@@ -605,6 +609,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", nargs="+", choices=list(PARTS), default=list(PARTS))
     ap.add_argument("--rounds", type=int, default=3)
+    _kernels.add_option(ap)
     args = ap.parse_args()
     if args.rounds < 1:
         ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")

@@ -31,7 +31,7 @@ from smojax.controllers import (
     register_controller,
 )
 from smojax.engine.axes import batch_axes
-from smojax.engine.runtime import use_compile_cache, use_host_devices
+from smojax.engine.runtime import use_compile_cache, use_cpu_kernels, use_host_devices
 from smojax.engine.metrics import DIFFERENTIABLE, METRICS, Bands, MetricInfo, Metrics
 from smojax.engine.params import GainSet, InitialState, Params, SimConfig, default_params
 from smojax.engine.paths import get_leaf, leaf_table, set_leaf
@@ -133,4 +133,5 @@ __all__ = [
     "run_sweep",
     "use_host_devices",
     "use_compile_cache",
+    "use_cpu_kernels",
 ]

@@ -1,9 +1,11 @@
-"""Runtime set-up of a process: host devices (every core busy) and the persistent compile cache.
+"""Runtime set-up of a process: host devices (every core busy), kernels with several outputs,
+and the persistent compile cache.
 
 XLA's CPU backend runs one program on one device largely on one core; a batch sharded
 over several host devices runs them in parallel. The number of host devices is fixed
 when JAX initialises its backends, so :func:`use_host_devices` must run before the
-first JAX computation (the CLI calls it first thing). :func:`use_compile_cache` keeps
+first JAX computation (the CLI calls it first thing). So must :func:`use_cpu_kernels`, which
+lets XLA's CPU backend compute several outputs in one kernel (the CLI calls it too). :func:`use_compile_cache` keeps
 compiled programs on disk, so that running the same sweep file twice compiles once.
 These functions change JAX's process-wide configuration; library code never calls them.
 """
@@ -11,12 +13,19 @@ These functions change JAX's process-wide configuration; library code never call
 from __future__ import annotations
 
 import os
+import platform
 import re
 import warnings
 
 import jax
 
 _FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
+_EXTRA = re.compile(r"--xla_backend_extra_options=(\S*)")
+_ISA = re.compile(r"--xla_cpu_max_isa=(\S+)")
+MULTI_OUTPUT_FUSION = "xla_cpu_use_multi_output_fusion"  # an entry of XLA's backend extra options
+CPU_KERNELS = ("fused", "fused-fma", "plain")
+_NO_FMA_ISAS = ("SSE4_2", "AVX")  # XLA's x86 ISA levels below AVX2, which brings FMA
+_X86 = ("x86_64", "amd64", "x86", "i686", "i386")
 
 
 def available_cores() -> int:
@@ -64,6 +73,91 @@ def use_host_devices(n: int | None = None) -> int:
     if flagged:  # an explicit n overrides the environment's flag
         os.environ["XLA_FLAGS"] = _FLAG.sub(f"--xla_force_host_platform_device_count={want}", os.environ["XLA_FLAGS"])
     return want
+
+
+def _backends_started() -> bool:
+    """Whether JAX has created its backends (after which XLA has read ``XLA_FLAGS``)."""
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover - a JAX without that module: assume the worst
+        return True
+    probe = getattr(xla_bridge, "backends_are_initialized", None)
+    return True if probe is None else bool(probe())
+
+
+def _flag_kernels(flags: str) -> str:
+    """The CPU kernels that ``XLA_FLAGS`` text ``flags`` asks for (one of :data:`CPU_KERNELS`)."""
+    m = _EXTRA.search(flags)
+    if not (m and MULTI_OUTPUT_FUSION in (o.split("=", 1)[0] for o in m.group(1).split(","))):
+        return "plain"
+    isa = _ISA.search(flags)
+    return "fused" if isa and isa.group(1).upper() in _NO_FMA_ISAS else "fused-fma"
+
+
+def cpu_kernels() -> str:
+    """The CPU kernels this process's ``XLA_FLAGS`` ask for (one of :data:`CPU_KERNELS`;
+    :func:`use_cpu_kernels`)."""
+    return _flag_kernels(os.environ.get("XLA_FLAGS", ""))
+
+
+def use_cpu_kernels(kind: str = "fused") -> str:
+    """Choose how XLA's CPU backend forms its kernels, for this process (the CLI's ``--cpu-kernels``).
+
+    By default XLA's CPU kernels have one output each, and a cheap value that several outputs
+    need (a sine, a product of gains, a whole sub-expression) is computed again inside every
+    kernel that writes one of them. XLA's multi-output fusion (a CPU compiler pass, switched on
+    through ``XLA_FLAGS``) computes such values once and merges kernels that read the same
+    inputs. Which values a kernel shares then depends on the whole program (the metrics
+    selected, the batch per device), and with it which products and sums the compiler contracts
+    into fused multiply-adds (FMA); without FMA instructions the rounding no longer depends on
+    how the operations are grouped. The kinds:
+
+    * ``"fused"``: multi-output fusion, and XLA's code for x86-64 capped at AVX (no FMA
+      instructions). A setting's bits do not depend on its batch, its place, the device count or
+      the metrics selected, as with ``"plain"``. Measured on one core (``python
+      benchmarks/fusion.py``): the default engine 1.6-2.0x faster than ``"plain"``, the component
+      form 1.0-1.4x; programs compile in 0.6-0.9x the time. On other CPUs, where FMA cannot be
+      switched off this way, it falls back to ``"plain"``.
+    * ``"fused-fma"``: multi-output fusion with FMA, the fastest (the component form 1.1-1.7x
+      ``"plain"``), but a sweep's last bits then change with the number of host devices and a
+      metric's with the selection of the others (1e-16..2e-11 relative, before the sliding
+      modes grow them).
+    * ``"plain"``: XLA's defaults, one output per kernel.
+
+    ``XLA_FLAGS`` is read once, when JAX creates its backends, so this must run before the
+    first JAX computation. An ``XLA_FLAGS`` that already sets ``--xla_backend_extra_options``
+    or ``--xla_cpu_max_isa`` wins (the user said what they want; XLA hands the extra options
+    other than :data:`MULTI_OUTPUT_FUSION` to LLVM). The flags concern the CPU backend only.
+
+    Args:
+      kind: one of :data:`CPU_KERNELS`.
+
+    Returns:
+      The kind in effect for the programs this process compiles (:func:`cpu_kernels`).
+
+    Raises:
+      ValueError: for an unknown ``kind``.
+
+    Warns:
+      UserWarning: when JAX's backends have started without these flags (the choice cannot
+      take effect any more).
+    """
+    if kind not in CPU_KERNELS:
+        raise ValueError(f"cpu kernels: got {kind!r}; allowed: {', '.join(CPU_KERNELS)}")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _EXTRA.search(flags) or _ISA.search(flags):
+        return _flag_kernels(flags)
+    if kind == "fused" and platform.machine().lower() not in _X86:
+        kind = "plain"  # FMA stays on elsewhere, and with it the dependence on how kernels group
+    if kind == "plain":
+        return "plain"
+    if _backends_started():
+        warnings.warn(f"cpu kernels: JAX's backends have started, so XLA_FLAGS are read already; "
+                      f"call smojax.use_cpu_kernels({kind!r}) before the first JAX computation", stacklevel=2)
+        return "plain"
+    add = f"--xla_backend_extra_options={MULTI_OUTPUT_FUSION}" + (" --xla_cpu_max_isa=AVX" if kind == "fused" else "")
+    os.environ["XLA_FLAGS"] = f"{flags} {add}".strip()
+    return kind
 
 
 def default_cache_dir() -> str:

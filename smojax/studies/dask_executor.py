@@ -25,11 +25,12 @@ TOPIC = "smojax-progress"
 
 
 @functools.lru_cache(maxsize=8)
-def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str) -> Sweep:
-    """The sweep in this worker process (loaded once per file; x64 and devices set first)."""
+def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str, kernels: str = "plain") -> Sweep:
+    """The sweep in this worker process (loaded once per file; x64, devices and the submitting
+    process's CPU kernels set first)."""
     import jax
 
-    from smojax.engine.runtime import use_host_devices
+    from smojax.engine.runtime import use_cpu_kernels, use_host_devices
 
     try:
         from distributed import get_worker
@@ -41,6 +42,7 @@ def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str) -
         # one worker per core: XLA's own thread pool would oversubscribe the cores
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
     use_host_devices(threads)
+    use_cpu_kernels(kernels)  # the submitting process's (a worker started elsewhere has its own XLA_FLAGS)
     jax.config.update("jax_enable_x64", True)
     if kind == "robustness":
         from smojax.studies import robustness
@@ -56,13 +58,15 @@ def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str) -
 
 
 def run_chunk_task(kind: str, path: str, plugins: tuple[str, ...], digest: str, out: str, c: int,
-                   chunk_size: int, report: bool) -> int:
-    """One chunk on a worker: simulate, write its region and its chunk file; returns ``c``."""
+                   chunk_size: int, report: bool, kernels: str = "plain") -> int:
+    """One chunk on a worker: simulate, write its region and its chunk file; returns ``c``.
+    ``kernels``: the submitting process's CPU kernels (:func:`smojax.engine.runtime.cpu_kernels`),
+    so that the worker compiles the same."""
     import jax
 
     from smojax.studies.executor import device_chunk_size, finish_chunk, run_chunk
 
-    sw = _worker_sweep(kind, path, plugins, digest)
+    sw = _worker_sweep(kind, path, plugins, digest, kernels)
     size = device_chunk_size(chunk_size, len(jax.devices()))
     combo, rows = chunk_rows(sw, c, chunk_size)
     on_progress = None
@@ -125,8 +129,11 @@ def run_sweep(sw: Sweep, out: str, *, kind: str = "sweep", address: str | None =
             client.subscribe_topic(TOPIC, lambda event: bar.update(event[1]["n"]))
         from distributed import as_completed
 
+        from smojax.engine.runtime import cpu_kernels
+
+        kernels = cpu_kernels()
         futures = [client.submit(run_chunk_task, kind, path, tuple(sw.plugins), sw.digest, os.path.abspath(out), c, size,
-                                 bar is not None, key=f"smojax-{sw.digest}-{size}-{c}", retries=retries, pure=False)
+                                 bar is not None, kernels, key=f"smojax-{sw.digest}-{size}-{c}", retries=retries, pure=False)
                    for c in todo]
         try:
             for fut in as_completed(futures):

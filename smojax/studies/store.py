@@ -39,6 +39,8 @@ def _versions() -> dict:
 def _attrs(sw: Sweep, man: dict) -> dict:
     import jax
 
+    from smojax.engine.runtime import cpu_kernels
+
     spec = sw.spec
     dev = jax.devices()
     return {
@@ -51,6 +53,7 @@ def _attrs(sw: Sweep, man: dict) -> dict:
         "plot": json.dumps(spec.plot),
         "versions": json.dumps(_versions()),
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
+        "cpu_kernels": cpu_kernels(),
         "dtype": sw.config.dtype,
         "chunk_size": man["chunk_size"],
     }

@@ -1,0 +1,143 @@
+"""XLA's CPU kernels (``smojax.use_cpu_kernels``): the process-wide switch, its effect, the CLI option.
+
+XLA reads its flags once per process, so each kind runs in subprocesses of its own (the suite
+itself runs with the CLI's default, ``"fused"``: tests/conftest.py).
+"""
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import warnings
+
+import jax
+import numpy as np
+import pytest
+
+import smojax
+from smojax.engine import runtime
+from smojax.studies.store import open_results
+
+X86 = platform.machine().lower() in ("x86_64", "amd64")
+
+# Three outputs that share a sine, and a product feeding a sum (a fused multiply-add where FMA
+# instructions are allowed): XLA's default kernels write one output each and compute the sine
+# in each of the three; with multi-output fusion it is computed once, in kernels with several
+# outputs.
+_KERNELS = """
+import json, re, sys
+import smojax
+kind = smojax.use_cpu_kernels(sys.argv[1])
+import os
+import jax, jax.numpy as jnp
+
+def f(x, y):
+    s = jnp.sin(x) * 3.0 + 1.0
+    return s * 2.0, s + 5.0, jnp.cos(s) * y + x
+
+c = jax.jit(f).lower(jnp.ones(1000, jnp.float32), jnp.ones(1000, jnp.float32)).compile()
+txt = c.as_text()
+body = txt.split("ENTRY", 1)[1]
+several = len(re.findall(r"= \\([^=]*\\) fusion\\(", body))  # kernels with a tuple of outputs
+print(json.dumps([kind, several, len(re.findall(r" sine\\(", txt)), os.environ.get("XLA_FLAGS", "")]))
+"""
+
+
+def _env(**extra):
+    """This process's environment without its ``XLA_FLAGS``, plus ``extra``."""
+    return dict({k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, **extra)
+
+
+def _kernels(kind):
+    r = subprocess.run([sys.executable, "-c", _KERNELS, kind], capture_output=True, text=True, timeout=120, env=_env())
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_each_kind_sets_its_flags_and_fused_kernels_compute_shared_values_once():
+    plain, fma = _kernels("plain"), _kernels("fused-fma")
+    assert plain == ["plain", 0, 3, ""]  # one output per kernel, the sine in each of three
+    assert fma[0] == "fused-fma" and fma[1] >= 1 and fma[2] == 1  # several outputs, the sine once
+    assert fma[3] == f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION}"
+    fused = _kernels("fused")
+    if X86:
+        assert fused[0] == "fused" and fused[1] >= 1 and fused[2] == 1
+        assert fused[3] == f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION} --xla_cpu_max_isa=AVX"
+    else:  # FMA cannot be switched off: the reproducible kernels are XLA's defaults
+        assert fused == plain
+
+
+def test_xla_flags_that_name_the_options_win(monkeypatch):
+    flag = f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION}"
+    for flags, kind in ((f"--xla_force_host_platform_device_count=1 {flag}", "fused-fma"),
+                        (f"{flag} --xla_cpu_max_isa=avx", "fused"),
+                        ("--xla_backend_extra_options=-x86-asm-syntax=intel", "plain"),
+                        ("--xla_cpu_max_isa=AVX2", "plain")):
+        monkeypatch.setenv("XLA_FLAGS", flags)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # the user's choice: no warning, nothing changed
+            assert smojax.use_cpu_kernels("fused") == kind, flags
+        assert os.environ["XLA_FLAGS"] == flags and runtime.cpu_kernels() == kind
+
+
+def test_too_late_warns_and_changes_nothing(monkeypatch):
+    jax.numpy.zeros(1).block_until_ready()  # JAX's backends start: XLA reads its flags now
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    with pytest.warns(UserWarning, match=r"before the first JAX computation"):
+        assert smojax.use_cpu_kernels("fused-fma") == "plain"
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=1"
+    assert smojax.use_cpu_kernels("plain") == "plain"  # nothing to set: no warning needed
+
+
+def test_an_unknown_kind_is_refused():
+    with pytest.raises(ValueError, match=r"cpu kernels: got 'fast'; allowed: fused, fused-fma, plain"):
+        smojax.use_cpu_kernels("fast")
+
+
+def test_the_cli_refuses_an_unknown_kind(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", "x.toml", "--out", str(tmp_path),
+                        "--cpu-kernels", "fast"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--cpu-kernels: invalid choice: 'fast'" in r.stderr
+
+
+_SWEEP = """
+[config]
+horizon = 0.3
+engine = "components"
+[[axes]]
+path = "task.k4c"
+values = [0.5, 1.0, 2.0]
+[[axes]]
+path = "unc.rel_H"
+random = { dist = "uniform", low = -0.3, high = 0.3, n = 2 }
+"""
+
+
+def _sweep(tmp_path, name, *extra):
+    out = tmp_path / name
+    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(tmp_path / "s.toml"), "--out", str(out),
+                        "--quiet", "--no-plot", "--no-compile-cache", *extra], capture_output=True, text=True,
+                       timeout=600, env=_env())
+    assert r.returncode == 0, r.stderr
+    return open_results(str(out))
+
+
+def test_plain_kernels_keep_the_guarantees_and_differ_from_fused_in_rounding_only(tmp_path):
+    """``--cpu-kernels plain``: a setting's bits do not depend on the device count or the chunk
+    size (the suite checks the same of the default kind); against the default, the same statuses
+    and settling times, and the other metrics as close as the sliding modes leave rounding
+    differences (here up to 7e-6 relative in the errors, and 1.3 % in the torque's total
+    variation, a measure of the chattering itself); the store names the kind."""
+    (tmp_path / "s.toml").write_text(_SWEEP)
+    one = _sweep(tmp_path, "one", "--cpu-kernels", "plain", "--devices", "1")
+    three = _sweep(tmp_path, "three", "--cpu-kernels", "plain", "--devices", "3", "--chunk-size", "1")
+    fused = _sweep(tmp_path, "fused", "--devices", "1")
+    assert one.attrs["cpu_kernels"] == "plain" and fused.attrs["cpu_kernels"] == ("fused" if X86 else "plain")
+    for k in one.data_vars:
+        np.testing.assert_array_equal(one[k].values, three[k].values, err_msg=k)
+    for k in ("status", "t_settle_s"):
+        np.testing.assert_array_equal(one[k].values, fused[k].values, err_msg=k)
+    for k in one.data_vars:
+        rtol = 5e-2 if k.startswith("tv_") else 1e-4
+        np.testing.assert_allclose(one[k].values, fused[k].values, rtol=rtol, atol=1e-12, err_msg=k)
