@@ -2,7 +2,7 @@
 
 A benchmark calls :func:`setup` before its first JAX computation, so that it measures the
 programs the CLI compiles: ``smojax.use_cpu_kernels`` with ``--cpu-kernels KIND`` from its
-command line (default ``fused``, the CLI's default; the flags are process-wide).
+command line (default ``plain``, the CLI's default; the flags are process-wide).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ def _kind(argv: list[str]) -> str:
             return argv[i + 1]
         if a.startswith("--cpu-kernels="):
             return a.split("=", 1)[1]
-    return "fused"
+    return "plain"
 
 
 def setup(argv: list[str] | None = None) -> str:
@@ -35,5 +35,5 @@ def setup(argv: list[str] | None = None) -> str:
 
 def add_option(ap: argparse.ArgumentParser) -> None:
     """The benchmark's command-line option for :func:`setup` (read before argparse runs)."""
-    ap.add_argument("--cpu-kernels", choices=KINDS, default="fused",
-                    help="XLA's CPU kernels, as the CLI's option of that name (default: fused)")
+    ap.add_argument("--cpu-kernels", choices=KINDS, default="plain",
+                    help="XLA's CPU kernels, as the CLI's option of that name (default: plain)")

@@ -19,9 +19,9 @@ cent (most within 2 %) where unpinned ones spread by 10 % or more, since neither
 tenants' load on the other cores nor the way XLA splits a kernel over threads moves it
 (docs/performance.md, "Measuring on one core").
 
-Each revision forms its CPU kernels as its CLI does by default (``smojax.use_cpu_kernels``
-where it has it, XLA's defaults before); ``--cpu-kernels KIND`` gives both the same kind (at a
-revision without the option, through the same ``XLA_FLAGS``).
+Both revisions run XLA's default CPU kernels, as the CLI does by default; ``--cpu-kernels KIND``
+gives both another kind (``smojax.use_cpu_kernels``; at a revision without it, through the same
+``XLA_FLAGS``).
 
 With ``--sweep FILE`` each process runs a whole sweep instead, ``smojax sweep FILE --out DIR
 --no-plot --no-compile-cache`` (with ``--quiet`` unless ``--progress``), on the host devices
@@ -49,9 +49,7 @@ import json, sys, time
 import jax
 import smojax
 engine, rows, kernels = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]
-if kernels == "cli":  # as the revision's CLI forms them
-    getattr(smojax, "use_cpu_kernels", lambda kind: kind)("fused")
-elif kernels != "plain":  # the flags themselves, at any revision
+if kernels not in ("cli", "plain"):  # the flags themselves, at any revision
     import os
     os.environ["XLA_FLAGS"] += " --xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
         " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
@@ -153,7 +151,7 @@ def main():
     ap.add_argument("--sweep", default=None, metavar="FILE", help="time this sweep file instead of the engine")
     ap.add_argument("--progress", action="store_true", help="with --sweep: show the progress bar (no --quiet)")
     ap.add_argument("--cpu-kernels", default="cli", choices=("cli", "fused", "fused-fma", "plain"),
-                    help="XLA's CPU kernels at both revisions: each revision's CLI default (default), or one kind "
+                    help="XLA's CPU kernels at both revisions: the CLI's default (cli, XLA's own), or one kind "
                          "(smojax.use_cpu_kernels; at a revision without it, the same XLA_FLAGS)")
     ap.add_argument("--cpu", type=int, default=None, metavar="N",
                     help="run every engine process on CPU N alone (per-core rates, a few %% spread)")

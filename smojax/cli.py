@@ -47,11 +47,12 @@ def _fraction(text: str) -> float:
 def _devices_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", type=_positive_int, default=None, metavar="N",
                    help="host (CPU) devices to shard batches over (default: one per core, or XLA_FLAGS' count)")
-    p.add_argument("--cpu-kernels", choices=("fused", "fused-fma", "plain"), default="fused",
-                   help="how XLA forms its CPU kernels (smojax.use_cpu_kernels): fused (default; several outputs "
-                        "per kernel, no FMA: faster, results independent of devices and metrics), fused-fma (faster "
-                        "still, last bits depend on the device count), plain (XLA's defaults); XLA_FLAGS that name "
-                        "--xla_backend_extra_options or --xla_cpu_max_isa win")
+    p.add_argument("--cpu-kernels", choices=("plain", "fused", "fused-fma"), default="plain",
+                   help="how XLA forms its CPU kernels (smojax.use_cpu_kernels): plain (default, XLA's own), fused "
+                        "(several outputs per kernel, no FMA: the default engine 1.6-2.2x faster, results still "
+                        "independent of devices and metrics), fused-fma (the component form 1.1-1.7x faster, last "
+                        "bits depend on the device count); XLA_FLAGS naming --xla_backend_extra_options or "
+                        "--xla_cpu_max_isa win")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: in ~/.cache/smojax/jax, or $SMOJAX_CACHE_DIR)")
 
@@ -329,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     from smojax.engine.runtime import use_compile_cache, use_cpu_kernels, use_host_devices
 
     use_host_devices(getattr(args, "devices", None))  # before any JAX computation
-    use_cpu_kernels(getattr(args, "cpu_kernels", "fused"))  # likewise, before any JAX computation
+    use_cpu_kernels(getattr(args, "cpu_kernels", "plain"))  # likewise, before any JAX computation
     if not getattr(args, "no_compile_cache", True):
         use_compile_cache()
     jax.config.update("jax_enable_x64", True)

@@ -3,8 +3,6 @@ import tempfile
 
 import jax
 
-from smojax.engine.runtime import use_cpu_kernels
-
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
@@ -15,9 +13,6 @@ os.environ.setdefault("SMOJAX_CACHE_DIR", tempfile.mkdtemp(prefix="smojax-test-c
 # the default of one per core, and that the count changes no result): every extra device
 # compiles the same program once more, which the suite's many small runs would pay each time.
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
-# The CLI's CPU kernels (this process and its subprocesses); tests/test_cpu_kernels.py runs the
-# other kinds, in subprocesses of their own.
-use_cpu_kernels("fused")
 
 
 def pytest_xdist_auto_num_workers(config):

@@ -1,7 +1,7 @@
 """XLA's CPU kernels (``smojax.use_cpu_kernels``): the process-wide switch, its effect, the CLI option.
 
 XLA reads its flags once per process, so each kind runs in subprocesses of its own (the suite
-itself runs with the CLI's default, ``"fused"``: tests/conftest.py).
+itself runs with XLA's defaults, ``"plain"``, the CLI's default).
 """
 
 import json
@@ -112,32 +112,38 @@ values = [0.5, 1.0, 2.0]
 path = "unc.rel_H"
 random = { dist = "uniform", low = -0.3, high = 0.3, n = 2 }
 """
+_KEEP = '[metrics]\nkeep = ["t_settle_s", "eps_d_mm"]\n'
 
 
-def _sweep(tmp_path, name, *extra):
+def _sweep(tmp_path, name, *extra, file="s.toml"):
     out = tmp_path / name
-    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(tmp_path / "s.toml"), "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(tmp_path / file), "--out", str(out),
                         "--quiet", "--no-plot", "--no-compile-cache", *extra], capture_output=True, text=True,
                        timeout=600, env=_env())
     assert r.returncode == 0, r.stderr
     return open_results(str(out))
 
 
-def test_plain_kernels_keep_the_guarantees_and_differ_from_fused_in_rounding_only(tmp_path):
-    """``--cpu-kernels plain``: a setting's bits do not depend on the device count or the chunk
-    size (the suite checks the same of the default kind); against the default, the same statuses
-    and settling times, and the other metrics as close as the sliding modes leave rounding
-    differences (here up to 7e-6 relative in the errors, and 1.3 % in the torque's total
-    variation, a measure of the chattering itself); the store names the kind."""
+def test_fused_kernels_keep_the_guarantees_and_differ_from_plain_in_rounding_only(tmp_path):
+    """``--cpu-kernels fused``: a setting's bits do not depend on the device count, the chunk
+    size or the metrics kept (the suite checks the same of the default kind); against the
+    default, the same statuses and settling times, and the other metrics as close as the sliding
+    modes leave rounding differences (here up to 7e-6 relative in the errors, and 1.3 % in the
+    torque's total variation, a measure of the chattering itself); the store names the kind."""
     (tmp_path / "s.toml").write_text(_SWEEP)
-    one = _sweep(tmp_path, "one", "--cpu-kernels", "plain", "--devices", "1")
-    three = _sweep(tmp_path, "three", "--cpu-kernels", "plain", "--devices", "3", "--chunk-size", "1")
-    fused = _sweep(tmp_path, "fused", "--devices", "1")
-    assert one.attrs["cpu_kernels"] == "plain" and fused.attrs["cpu_kernels"] == ("fused" if X86 else "plain")
+    (tmp_path / "keep.toml").write_text(_SWEEP + _KEEP)
+    fused = ("--cpu-kernels", "fused")
+    one = _sweep(tmp_path, "one", *fused, "--devices", "1")
+    three = _sweep(tmp_path, "three", *fused, "--devices", "3", "--chunk-size", "1")
+    keep = _sweep(tmp_path, "keep", *fused, "--devices", "1", file="keep.toml")
+    plain = _sweep(tmp_path, "plain", "--devices", "1")
+    assert plain.attrs["cpu_kernels"] == "plain" and one.attrs["cpu_kernels"] == ("fused" if X86 else "plain")
     for k in one.data_vars:
         np.testing.assert_array_equal(one[k].values, three[k].values, err_msg=k)
+    for k in ("t_settle_s", "eps_d_mm", "status"):
+        np.testing.assert_array_equal(one[k].values, keep[k].values, err_msg=k)
     for k in ("status", "t_settle_s"):
-        np.testing.assert_array_equal(one[k].values, fused[k].values, err_msg=k)
+        np.testing.assert_array_equal(one[k].values, plain[k].values, err_msg=k)
     for k in one.data_vars:
         rtol = 5e-2 if k.startswith("tv_") else 1e-4
-        np.testing.assert_allclose(one[k].values, fused[k].values, rtol=rtol, atol=1e-12, err_msg=k)
+        np.testing.assert_allclose(one[k].values, plain[k].values, rtol=rtol, atol=1e-12, err_msg=k)

@@ -214,7 +214,6 @@ def test_static_axes_compile_once_per_combination(tmp_path):
 def test_multi_device_run_equals_single_device(tmp_path):
     path = _write(tmp_path, SMALL)
     code = (
-        "import smojax; smojax.use_cpu_kernels('fused')\n"  # the kernels of this process (tests/conftest.py)
         "import jax, sys; jax.config.update('jax_enable_x64', True)\n"
         "from smojax.studies import executor, plan; from smojax.studies.store import assemble\n"
         "sw = plan.load(sys.argv[1]); man = executor.run_sweep(sw, sys.argv[2], chunk_size=8, progress=False)\n"

@@ -5,7 +5,7 @@ XLA's CPU backend runs one program on one device largely on one core; a batch sh
 over several host devices runs them in parallel. The number of host devices is fixed
 when JAX initialises its backends, so :func:`use_host_devices` must run before the
 first JAX computation (the CLI calls it first thing). So must :func:`use_cpu_kernels`, which
-lets XLA's CPU backend compute several outputs in one kernel (the CLI calls it too). :func:`use_compile_cache` keeps
+can let XLA's CPU backend compute several outputs in one kernel (the CLI's ``--cpu-kernels``). :func:`use_compile_cache` keeps
 compiled programs on disk, so that running the same sweep file twice compiles once.
 These functions change JAX's process-wide configuration; library code never calls them.
 """
@@ -100,7 +100,7 @@ def cpu_kernels() -> str:
     return _flag_kernels(os.environ.get("XLA_FLAGS", ""))
 
 
-def use_cpu_kernels(kind: str = "fused") -> str:
+def use_cpu_kernels(kind: str = "plain") -> str:
     """Choose how XLA's CPU backend forms its kernels, for this process (the CLI's ``--cpu-kernels``).
 
     By default XLA's CPU kernels have one output each, and a cheap value that several outputs
@@ -112,17 +112,20 @@ def use_cpu_kernels(kind: str = "fused") -> str:
     into fused multiply-adds (FMA); without FMA instructions the rounding no longer depends on
     how the operations are grouped. The kinds:
 
+    * ``"plain"`` (the default): XLA's defaults, one output per kernel.
     * ``"fused"``: multi-output fusion, and XLA's code for x86-64 capped at AVX (no FMA
       instructions). A setting's bits do not depend on its batch, its place, the device count or
-      the metrics selected, as with ``"plain"``. Measured on one core (``python
-      benchmarks/fusion.py``): the default engine 1.6-2.0x faster than ``"plain"``, the component
-      form 1.0-1.4x; programs compile in 0.6-0.9x the time. On other CPUs, where FMA cannot be
+      the metrics selected, as with ``"plain"``. Measured on one core against ``"plain"``
+      (``python benchmarks/fusion.py --cpu 1``): the default engine 1.6-2.2x faster, the
+      component form 1.35-1.4x in float32 but 0.96-0.99x in float64, where it loses FMA in its
+      polynomials (``benchmarks/sweep_10k.toml``: 0.85x). On other CPUs, where FMA cannot be
       switched off this way, it falls back to ``"plain"``.
-    * ``"fused-fma"``: multi-output fusion with FMA, the fastest (the component form 1.1-1.7x
-      ``"plain"``), but a sweep's last bits then change with the number of host devices and a
-      metric's with the selection of the others (1e-16..2e-11 relative, before the sliding
-      modes grow them).
-    * ``"plain"``: XLA's defaults, one output per kernel.
+    * ``"fused-fma"``: multi-output fusion with FMA, the fastest (the component form 1.1-1.3x
+      ``"plain"`` in float64, 1.5-1.7x in float32; the default engine 1.6-2.0x), but a sweep's
+      last bits then change with the number of host devices and a metric's with the selection
+      of the others (1e-16..2e-11 relative, before the sliding modes grow them).
+
+    Programs compile in 0.6-0.9x the time with either fused kind.
 
     ``XLA_FLAGS`` is read once, when JAX creates its backends, so this must run before the
     first JAX computation. An ``XLA_FLAGS`` that already sets ``--xla_backend_extra_options``
