@@ -50,7 +50,7 @@ def _devices_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu-kernels", choices=("plain", "fused", "fused-fma"), default="plain",
                    help="how XLA forms its CPU kernels (smojax.use_cpu_kernels): plain (default, XLA's own), fused "
                         "(several outputs per kernel, no FMA: the default engine 1.6-2.2x faster, results still "
-                        "independent of devices and metrics), fused-fma (the component form 1.1-1.7x faster, last "
+                        "independent of devices and metrics), fused-fma (the component form 1.3-1.9x faster, last "
                         "bits depend on the device count); XLA_FLAGS naming --xla_backend_extra_options or "
                         "--xla_cpu_max_isa win")
     p.add_argument("--no-compile-cache", action="store_true",

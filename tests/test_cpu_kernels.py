@@ -101,6 +101,29 @@ def test_the_cli_refuses_an_unknown_kind(tmp_path):
     assert r.returncode == 2 and "--cpu-kernels: invalid choice: 'fast'" in r.stderr
 
 
+_CONDITIONALS = """
+import sys
+import smojax
+smojax.use_cpu_kernels(sys.argv[1])
+import jax
+jax.config.update("jax_enable_x64", True)
+p, cfg = smojax.scenario("joint", horizon=0.01, engine="components")
+txt = smojax.compile(cfg, batched=True).lower(smojax.broadcast_params(p, 2)).as_text()
+print(txt.count("stablehlo.case") + txt.count("stablehlo.if"))
+"""
+
+
+@pytest.mark.parametrize("kind", ["plain", "fused-fma"])
+def test_the_component_form_holds_its_stages_in_conditionals_only_without_fusion(kind):
+    """The conditionals exist against XLA's duplication of work into several kernels, which
+    multi-output fusion does not do: under a fused kind the stages are traced as they are."""
+    r = subprocess.run([sys.executable, "-c", _CONDITIONALS, kind], capture_output=True, text=True, timeout=300,
+                       env=_env())
+    assert r.returncode == 0, r.stderr
+    n = int(r.stdout.split()[-1])
+    assert (n > 0) if kind == "plain" else (n == 0)
+
+
 _SWEEP = """
 [config]
 horizon = 0.3

@@ -31,7 +31,7 @@ from smojax import _elementary
 from smojax._algebra import Mat2, Vec2, vec, zeros_vec
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers.protocol import ComponentLaw, Measurements, Side, View
-from smojax.engine import cintegrators
+from smojax.engine import cintegrators, runtime
 from smojax.engine._tracing import traced_split, zeros_of
 from smojax.engine.metrics import Acc
 from smojax.engine.metrics import update_c as metrics_update
@@ -280,8 +280,13 @@ def _materialize(fn, token):
     The conditional returns each value the stage computes once; what it passes through from
     its inputs, its constants and repeated outputs are put back after it
     (:func:`~smojax.engine._tracing.traced_split`), so that they cost no copy or buffer.
+
+    Where the process compiles with XLA's multi-output fusion (``smojax.use_cpu_kernels``
+    ``"fused"`` or ``"fused-fma"``), XLA no longer duplicates work into several kernels and the
+    conditional only costs: ``fn()`` is returned as it is (measured on one core, S1 in f64:
+    1.05-1.23x with ``"fused"``, 1.09-1.13x with ``"fused-fma"``; docs/performance.md).
     """
-    if token is None:
+    if token is None or runtime.cpu_kernels() != "plain":
         return fn()
     split = traced_split(fn)
     if not split.shapes:  # nothing computed: the stage passes values through

@@ -117,13 +117,14 @@ def use_cpu_kernels(kind: str = "plain") -> str:
       instructions). A setting's bits do not depend on its batch, its place, the device count or
       the metrics selected, as with ``"plain"``. Measured on one core against ``"plain"``
       (``python benchmarks/fusion.py --cpu 1``): the default engine 1.6-2.2x faster, the
-      component form 1.35-1.4x in float32 but 0.96-0.99x in float64, where it loses FMA in its
-      polynomials (``benchmarks/sweep_10k.toml``: 0.85x). On other CPUs, where FMA cannot be
-      switched off this way, it falls back to ``"plain"``.
-    * ``"fused-fma"``: multi-output fusion with FMA, the fastest (the component form 1.1-1.3x
-      ``"plain"`` in float64, 1.5-1.7x in float32; the default engine 1.6-2.0x), but a sweep's
-      last bits then change with the number of host devices and a metric's with the selection
-      of the others (1e-16..2e-11 relative, before the sliding modes grow them).
+      component form 1.5-1.6x in float32 but only 1.03-1.09x in float64, where it loses FMA in
+      its polynomials (``benchmarks/sweep_10k.toml``: 0.91x). On other CPUs, where FMA cannot
+      be switched off this way, it falls back to ``"plain"``.
+    * ``"fused-fma"``: multi-output fusion with FMA, the fastest (the component form 1.3-1.4x
+      ``"plain"`` in float64, 1.8-1.9x in float32; the default engine 1.6-2.0x;
+      ``sweep_10k`` 1.13x), but a sweep's last bits then change with the number of host devices
+      and a metric's with the selection of the others (1e-16..2e-11 relative, before the
+      sliding modes grow them).
 
     Programs compile in 0.6-0.9x the time with either fused kind.
 
