@@ -20,8 +20,8 @@ tenants' load on the other cores nor the way XLA splits a kernel over threads mo
 (docs/performance.md, "Measuring on one core").
 
 Both revisions run XLA's default CPU kernels, as the CLI does by default; ``--cpu-kernels KIND``
-gives both another kind (``smojax.use_cpu_kernels``; at a revision without it, through the same
-``XLA_FLAGS``).
+gives both another kind, through the ``XLA_FLAGS`` that ``smojax.use_cpu_kernels`` sets (so a
+revision without that function gets the same kernels).
 
 With ``--sweep FILE`` each process runs a whole sweep instead, ``smojax sweep FILE --out DIR
 --no-plot --no-compile-cache`` (with ``--quiet`` unless ``--progress``), on the host devices
@@ -47,12 +47,7 @@ ROWS = [(dtype, batch) for dtype in ("float64", "float32") for batch in (64, 102
 _CHILD = r"""
 import json, sys, time
 import jax
-import smojax
-engine, rows, kernels = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]
-if kernels not in ("cli", "plain"):  # the flags themselves, at any revision
-    import os
-    os.environ["XLA_FLAGS"] += " --xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
-        " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
+engine, rows = sys.argv[1], json.loads(sys.argv[2])
 jax.config.update("jax_enable_x64", True)
 from smojax import broadcast_params, scenario, simulate_batch
 out = {}
@@ -79,9 +74,19 @@ def _pinned(cpu: int | None):
     return lambda: os.sched_setaffinity(0, {cpu})
 
 
+def _kernel_flags(kernels: str) -> str:
+    """The ``XLA_FLAGS`` of a kind of CPU kernels (``smojax.use_cpu_kernels``), which every
+    revision's processes honour, with the option or without it; ``""`` for XLA's defaults."""
+    if kernels in ("cli", "plain"):
+        return ""
+    return "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
+        " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
+
+
 def _rates(src: str, engine: str, cpu: int | None = None, kernels: str = "cli") -> dict:
-    env = dict(os.environ, PYTHONPATH=src, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(ROWS), kernels], env=env, cwd=src,
+    flags = f"--xla_force_host_platform_device_count=1 {_kernel_flags(kernels)}".strip()
+    env = dict(os.environ, PYTHONPATH=src, XLA_FLAGS=flags)
+    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(ROWS)], env=env, cwd=src,
                          capture_output=True, text=True, timeout=1800, check=True, preexec_fn=_pinned(cpu))
     line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     return json.loads(line[len("RESULT "):])
@@ -101,14 +106,9 @@ def _sweep_wall(src: str, file: str, out: str, progress: bool, kernels: str = "c
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=src)
     env.pop("XLA_FLAGS", None)  # the CLI's own choice of host devices
+    if _kernel_flags(kernels):  # the CLI leaves XLA_FLAGS that name the options as they are
+        env["XLA_FLAGS"] = _kernel_flags(kernels)
     cmd = [sys.executable, "-m", "smojax.cli", "sweep", file, "--out", out, "--no-plot", "--no-compile-cache"]
-    with open(os.path.join(src, "smojax", "cli.py")) as f:
-        has_option = "--cpu-kernels" in f.read()
-    if kernels != "cli" and has_option:
-        cmd += ["--cpu-kernels", kernels]
-    elif kernels not in ("cli", "plain"):  # a revision without the option: the flags themselves
-        env["XLA_FLAGS"] = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
-            " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
     t0 = time.perf_counter()
     subprocess.run(cmd + ([] if progress else ["--quiet"]), env=env, cwd=src, check=True, timeout=3600,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
