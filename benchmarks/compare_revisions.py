@@ -74,13 +74,22 @@ def _pinned(cpu: int | None):
     return lambda: os.sched_setaffinity(0, {cpu})
 
 
+KERNEL_CHOICES = ("cli", "plain", "fused", "fused-fma", "whole", "fused+whole", "fused-fma+whole")
+
+
 def _kernel_flags(kernels: str) -> str:
-    """The ``XLA_FLAGS`` of a kind of CPU kernels (``smojax.use_cpu_kernels``), which every
-    revision's processes honour, with the option or without it; ``""`` for XLA's defaults."""
-    if kernels in ("cli", "plain"):
+    """The ``XLA_FLAGS`` of a kind of CPU kernels and loops (``smojax.use_cpu_kernels``), which
+    every revision's processes honour, with the options or without them; ``""`` for XLA's
+    defaults. ``kernels`` is one of :data:`KERNEL_CHOICES`: a kind, ``"whole"`` (XLA's kernels,
+    time loops compiled whole) or ``"KIND+whole"``."""
+    kind, _, loops = kernels.partition("+")
+    if kind == "whole":
+        kind, loops = "plain", "whole"
+    options = (["xla_cpu_use_multi_output_fusion"] if kind in ("fused", "fused-fma") else []) + (
+        [f"xla_cpu_small_while_loop_byte_threshold={1 << 50}"] if loops == "whole" else [])
+    if not options:
         return ""
-    return "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion" + (
-        " --xla_cpu_max_isa=AVX" if kernels == "fused" else "")
+    return f"--xla_backend_extra_options={','.join(options)}" + (" --xla_cpu_max_isa=AVX" if kind == "fused" else "")
 
 
 def _rates(src: str, engine: str, cpu: int | None = None, kernels: str = "cli") -> dict:
@@ -150,9 +159,10 @@ def main():
     ap.add_argument("--json", default=None)
     ap.add_argument("--sweep", default=None, metavar="FILE", help="time this sweep file instead of the engine")
     ap.add_argument("--progress", action="store_true", help="with --sweep: show the progress bar (no --quiet)")
-    ap.add_argument("--cpu-kernels", default="cli", choices=("cli", "fused", "fused-fma", "plain"),
-                    help="XLA's CPU kernels at both revisions: the CLI's default (cli, XLA's own), or one kind "
-                         "(smojax.use_cpu_kernels; at a revision without it, the same XLA_FLAGS)")
+    ap.add_argument("--cpu-kernels", default="cli", choices=KERNEL_CHOICES,
+                    help="XLA's CPU kernels and loops at both revisions: the CLI's defaults (cli, XLA's own), or "
+                         "one kind, 'whole' (time loops compiled whole) or 'KIND+whole' (smojax.use_cpu_kernels; "
+                         "at a revision without it, the same XLA_FLAGS)")
     ap.add_argument("--cpu", type=int, default=None, metavar="N",
                     help="run every engine process on CPU N alone (per-core rates, a few %% spread)")
     args = ap.parse_args()

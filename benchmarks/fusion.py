@@ -1,4 +1,4 @@
-"""XLA's CPU kernels of each kind (``smojax.use_cpu_kernels``) against its defaults, in this tree.
+"""XLA's CPU kernels and loops of each kind (``smojax.use_cpu_kernels``) against its defaults, in this tree.
 
 Usage::
 
@@ -10,9 +10,11 @@ processes, in turn, as ``benchmarks/compare_revisions.py`` runs two revisions: i
 (joint SMOBC, semi-implicit, dt = 1 ms, one host device, B = 64 / 1024 / 8192, float64 and
 float32) for each step form, ``R`` rounds (default 2), with ``--cpu N`` every process on CPU
 ``N`` alone. Printed: each round's ratio to ``plain`` (XLA's defaults) per row, and their
-medians. With ``--sweep FILE`` each process runs ``smojax sweep FILE --cpu-kernels K``
-(compile cache off) and each kind's ``results.nc`` is compared with ``plain``'s: wall times,
-and per variable whether they agree bit for bit, else how far they differ.
+medians. A kind is a kind of kernels (``fused``, ``fused-fma``), ``whole`` (XLA's kernels, time
+loops compiled whole: ``--cpu-loops whole``) or both (``fused-fma+whole``). With ``--sweep
+FILE`` each process runs ``smojax sweep FILE`` under that kind's ``XLA_FLAGS`` (compile cache
+off) and each kind's ``results.nc`` is compared with ``plain``'s: wall times, and per variable
+whether they agree bit for bit, else how far they differ.
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ for v in a.data_vars:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--kinds", nargs="+", default=["fused", "fused-fma"], choices=["fused", "fused-fma"],
-                    help="the kinds compared with plain (default: both)")
+    ap.add_argument("--kinds", nargs="+", default=["fused", "fused-fma"],
+                    choices=[k for k in cr.KERNEL_CHOICES if k not in ("cli", "plain")],
+                    help="the kinds compared with plain (default: fused and fused-fma)")
     ap.add_argument("--engine", nargs="+", default=["reference", "components"], choices=["reference", "components"])
     ap.add_argument("--cpu", type=int, default=None, metavar="N", help="every process on CPU N alone")
     ap.add_argument("--sweep", default=None, metavar="FILE", help="time this sweep file instead of the engine")

@@ -39,7 +39,7 @@ import jax
 sys.path.insert(0, os.path.dirname(__file__))
 import _kernels  # noqa: E402
 
-KERNELS = _kernels.setup()  # --cpu-kernels, before any JAX computation
+KERNELS = _kernels.setup()  # --cpu-kernels and --cpu-loops, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 from smojax import broadcast_params, scenario, simulate_batch  # noqa: E402
@@ -127,7 +127,7 @@ def _computations(txt: str) -> dict:
     return comps
 
 
-def _kernels(comps: dict, name: str, rows: list, depth: int = 0) -> collections.Counter:
+def _loop_counts(comps: dict, name: str, rows: list, depth: int = 0) -> collections.Counter:
     """The kernel-like instructions of computation ``name``, each conditional counted by its
     taken branch (the component form's other branch returns zeros); one row per conditional."""
     own = collections.Counter()
@@ -140,7 +140,7 @@ def _kernels(comps: dict, name: str, rows: list, depth: int = 0) -> collections.
             at = len(rows)
             rows.append(None)
             # the taken branch: the one with more kernels that are not broadcasts (the zero branch's)
-            sub = max((_kernels(comps, b, rows, depth + 1) for b in branches),
+            sub = max((_loop_counts(comps, b, rows, depth + 1) for b in branches),
                       key=lambda c: (sum(c.values()) - c["broadcast"], sum(c.values())))
             rows[at] = (depth + 1, m.group(1), sub)
             own["conditional"] += 1
@@ -155,7 +155,7 @@ def loop_kernels(txt: str) -> None:
     comps = _computations(txt)
     for body in re.findall(r"body=%([\w.\-]+)", txt):
         rows = []
-        total = _kernels(comps, body, rows)
+        total = _loop_counts(comps, body, rows)
         inside = collections.Counter()
         for depth, _, c in rows:
             if depth == 1:

@@ -65,7 +65,7 @@ import jax
 sys.path.insert(0, os.path.dirname(__file__))
 import _kernels  # noqa: E402
 
-KERNELS = _kernels.setup()  # --cpu-kernels, before any JAX computation
+KERNELS = _kernels.setup()  # --cpu-kernels and --cpu-loops, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402

@@ -47,7 +47,8 @@ import _kernels  # noqa: E402
 from smojax import use_host_devices  # noqa: E402
 
 N_HOST = use_host_devices()  # one host device per core, before any JAX computation
-KERNELS = _kernels.setup()  # --cpu-kernels, likewise before any JAX computation
+KERNELS = _kernels.setup()  # --cpu-kernels and --cpu-loops, likewise before any JAX computation
+LOOPS = _kernels.loops()
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
@@ -212,7 +213,7 @@ def main():
     integrators = ["semi_implicit", "euler"] if args.quick else ["semi_implicit", "euler", "rk4"]
     dev = jax.devices()[0]
     print(f"device: {dev.platform} {dev.device_kind} x{len(jax.devices())}, cores: {os.cpu_count()}, "
-          f"codegen: {CODEGEN}, cpu kernels: {KERNELS}")
+          f"codegen: {CODEGEN}, cpu kernels: {KERNELS}, loops: {LOOPS}")
     if not args.no_reference:
         chk = check_reference()
         print("reference check (max |q_smojax - q_numpy| after 200 steps):", chk)
@@ -227,24 +228,24 @@ def main():
             for B in batches:
                 row = {"dtype": dtype_name, "batch": B, "integrator": integ}
                 s = bench_smojax(B, dtype_name, integ, args.quick)
-                records.append({"impl": "smojax", "devices": 1, "codegen": CODEGEN, "cpu_kernels": KERNELS, **row, **s, "peak_rss_mb": _peak_mb()})
+                records.append({"impl": "smojax", "devices": 1, "codegen": CODEGEN, "cpu_kernels": KERNELS, "cpu_loops": LOOPS, **row, **s, "peak_rss_mb": _peak_mb()})
                 sc = bench_smojax(B, dtype_name, integ, args.quick, engine="components")
-                records.append({"impl": "smojax_components", "devices": 1, "codegen": CODEGEN, "cpu_kernels": KERNELS, **row, **sc,
+                records.append({"impl": "smojax_components", "devices": 1, "codegen": CODEGEN, "cpu_kernels": KERNELS, "cpu_loops": LOOPS, **row, **sc,
                                 "peak_rss_mb": _peak_mb()})
                 ss = bench_smojax(B, dtype_name, integ, args.quick, engine="components", shared=True)
-                records.append({"impl": "smojax_components_shared", "devices": 1, "codegen": CODEGEN, "cpu_kernels": KERNELS, **row, **ss,
+                records.append({"impl": "smojax_components_shared", "devices": 1, "codegen": CODEGEN, "cpu_kernels": KERNELS, "cpu_loops": LOOPS, **row, **ss,
                                 "peak_rss_mb": _peak_mb()})
                 alls = ""
                 if n_dev > 1 and B % n_dev == 0:
                     sa = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True)
-                    records.append({"impl": "smojax", "devices": n_dev, "codegen": CODEGEN, "cpu_kernels": KERNELS, **row, **sa,
+                    records.append({"impl": "smojax", "devices": n_dev, "codegen": CODEGEN, "cpu_kernels": KERNELS, "cpu_loops": LOOPS, **row, **sa,
                                     "peak_rss_mb": _peak_mb()})
                     sca = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True, engine="components")
-                    records.append({"impl": "smojax_components", "devices": n_dev, "codegen": CODEGEN, "cpu_kernels": KERNELS, **row, **sca,
+                    records.append({"impl": "smojax_components", "devices": n_dev, "codegen": CODEGEN, "cpu_kernels": KERNELS, "cpu_loops": LOOPS, **row, **sca,
                                     "peak_rss_mb": _peak_mb()})
                     ssa = bench_smojax(B, dtype_name, integ, args.quick, all_devices=True, engine="components",
                                        shared=True)
-                    records.append({"impl": "smojax_components_shared", "devices": n_dev, "codegen": CODEGEN, "cpu_kernels": KERNELS, **row,
+                    records.append({"impl": "smojax_components_shared", "devices": n_dev, "codegen": CODEGEN, "cpu_kernels": KERNELS, "cpu_loops": LOOPS, **row,
                                     **ssa, "peak_rss_mb": _peak_mb()})
                     alls = (f", on {n_dev} devices {sa['setting_steps_per_s']:.3g} / {sca['setting_steps_per_s']:.3g}"
                             f" / shared {ssa['setting_steps_per_s']:.3g}")

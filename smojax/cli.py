@@ -53,6 +53,11 @@ def _devices_arg(p: argparse.ArgumentParser) -> None:
                         "independent of devices and metrics), fused-fma (the component form 1.3-1.9x faster, last "
                         "bits depend on the device count); XLA_FLAGS naming --xla_backend_extra_options or "
                         "--xla_cpu_max_isa win")
+    p.add_argument("--cpu-loops", choices=("split", "whole"), default="split",
+                   help="how XLA compiles a time loop (smojax.use_cpu_kernels): split (default, XLA's own: each "
+                        "step's kernels dispatched one by one), whole (the loop as one function: the same results, "
+                        "the component form up to 2.2x faster at small batches per device, 1.5-2x the "
+                        "compilation time)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: in ~/.cache/smojax/jax, or $SMOJAX_CACHE_DIR)")
 
@@ -330,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
     from smojax.engine.runtime import use_compile_cache, use_cpu_kernels, use_host_devices
 
     use_host_devices(getattr(args, "devices", None))  # before any JAX computation
-    use_cpu_kernels(getattr(args, "cpu_kernels", "plain"))  # likewise, before any JAX computation
+    use_cpu_kernels(getattr(args, "cpu_kernels", "plain"), getattr(args, "cpu_loops", "split"))  # likewise
     if not getattr(args, "no_compile_cache", True):
         use_compile_cache()
     jax.config.update("jax_enable_x64", True)

@@ -170,3 +170,71 @@ def test_fused_kernels_keep_the_guarantees_and_differ_from_plain_in_rounding_onl
     for k in one.data_vars:
         rtol = 5e-2 if k.startswith("tv_") else 1e-4
         np.testing.assert_allclose(one[k].values, plain[k].values, rtol=rtol, atol=1e-12, err_msg=k)
+
+
+# A time loop of 16 KiB: with loops="whole" XLA compiles it as one function (a call marked as small),
+# without it the loop's body stays a sequence of kernels that its runtime dispatches.
+_LOOPS = """
+import json, sys
+import smojax
+kind = smojax.use_cpu_kernels(sys.argv[1], sys.argv[2])
+import os
+import jax, jax.numpy as jnp
+from smojax.engine import runtime
+
+def f(x):
+    return jax.lax.scan(lambda c, _: (jnp.sin(c) * 0.5 + c, None), x, None, length=10)[0]
+
+txt = jax.jit(f).lower(jnp.ones(4096, jnp.float32)).compile().as_text()  # above XLA's own 1 KiB
+print(json.dumps([kind, runtime.cpu_loops(), "xla_cpu_small_call" in txt, os.environ.get("XLA_FLAGS", "")]))
+"""
+
+
+def _loops(kind, loops):
+    r = subprocess.run([sys.executable, "-c", _LOOPS, kind, loops], capture_output=True, text=True, timeout=120,
+                       env=_env())
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_whole_loops_compile_a_time_loop_as_one_function_and_combine_with_fusion():
+    whole = f"{runtime.SMALL_LOOP_BYTES}={runtime.WHOLE_LOOP_BYTES}"
+    assert _loops("plain", "split") == ["plain", "split", False, ""]
+    assert _loops("plain", "whole") == ["plain", "whole", True, f"--xla_backend_extra_options={whole}"]
+    assert _loops("fused-fma", "whole") == [
+        "fused-fma", "whole", True, f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION},{whole}"]
+
+
+def test_loops_named_by_xla_flags_are_read_and_left_alone(monkeypatch):
+    for flags, kind, loops in (
+            (f"--xla_backend_extra_options={runtime.SMALL_LOOP_BYTES}={runtime.WHOLE_LOOP_BYTES}", "plain", "whole"),
+            (f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION},{runtime.SMALL_LOOP_BYTES}=1024",
+             "fused-fma", "split"),  # XLA's own threshold: only the tiniest loops
+            (f"--xla_backend_extra_options={runtime.SMALL_LOOP_BYTES}=many", "plain", "split")):
+        monkeypatch.setenv("XLA_FLAGS", flags)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert smojax.use_cpu_kernels("plain", "split") == kind, flags
+        assert os.environ["XLA_FLAGS"] == flags and runtime.cpu_loops() == loops, flags
+
+
+def test_unknown_loops_are_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"cpu loops: got 'one'; allowed: split, whole"):
+        smojax.use_cpu_kernels("plain", "one")
+    r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", "x.toml", "--out", str(tmp_path),
+                        "--cpu-loops", "one"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--cpu-loops: invalid choice: 'one'" in r.stderr
+
+
+def test_whole_loops_give_the_same_bits_as_split_ones(tmp_path):
+    """``--cpu-loops whole`` changes how the loop is run, not its arithmetic: the component
+    form's sweep gives XLA's default loops' results bit for bit, on one device and on three in
+    chunks of one, and the store names the loops."""
+    (tmp_path / "s.toml").write_text(_SWEEP)
+    split = _sweep(tmp_path, "split", "--devices", "1")
+    whole = _sweep(tmp_path, "whole", "--cpu-loops", "whole", "--devices", "1")
+    three = _sweep(tmp_path, "three", "--cpu-loops", "whole", "--devices", "3", "--chunk-size", "1")
+    assert split.attrs["cpu_loops"] == "split" and whole.attrs["cpu_loops"] == "whole"
+    for k in split.data_vars:
+        np.testing.assert_array_equal(whole[k].values, split[k].values, err_msg=k)
+        np.testing.assert_array_equal(three[k].values, split[k].values, err_msg=k)

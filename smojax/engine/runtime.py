@@ -1,11 +1,12 @@
 """Runtime set-up of a process: host devices (every core busy), kernels with several outputs,
-and the persistent compile cache.
+time loops compiled whole, and the persistent compile cache.
 
 XLA's CPU backend runs one program on one device largely on one core; a batch sharded
 over several host devices runs them in parallel. The number of host devices is fixed
 when JAX initialises its backends, so :func:`use_host_devices` must run before the
 first JAX computation (the CLI calls it first thing). So must :func:`use_cpu_kernels`, which
-can let XLA's CPU backend compute several outputs in one kernel (the CLI's ``--cpu-kernels``). :func:`use_compile_cache` keeps
+can let XLA's CPU backend compute several outputs in one kernel (the CLI's ``--cpu-kernels``)
+and compile a whole time loop as one function (``--cpu-loops``). :func:`use_compile_cache` keeps
 compiled programs on disk, so that running the same sweep file twice compiles once.
 These functions change JAX's process-wide configuration; library code never calls them.
 """
@@ -23,7 +24,10 @@ _FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
 _EXTRA = re.compile(r"--xla_backend_extra_options=(\S*)")
 _ISA = re.compile(r"--xla_cpu_max_isa=(\S+)")
 MULTI_OUTPUT_FUSION = "xla_cpu_use_multi_output_fusion"  # an entry of XLA's backend extra options
+SMALL_LOOP_BYTES = "xla_cpu_small_while_loop_byte_threshold"  # another: loops below it are compiled whole
+WHOLE_LOOP_BYTES = 1 << 50  # the threshold of ``loops="whole"``: every loop (its bytes accessed per pass are below)
 CPU_KERNELS = ("fused", "fused-fma", "plain")
+CPU_LOOPS = ("split", "whole")
 _NO_FMA_ISAS = ("SSE4_2", "AVX")  # XLA's x86 ISA levels below AVX2, which brings FMA
 _X86 = ("x86_64", "amd64", "x86", "i686", "i386")
 
@@ -85,13 +89,29 @@ def _backends_started() -> bool:
     return True if probe is None else bool(probe())
 
 
+def _extra_options(flags: str) -> dict[str, str]:
+    """The entries of ``--xla_backend_extra_options`` in ``XLA_FLAGS`` text ``flags`` (name -> value)."""
+    m = _EXTRA.search(flags)
+    if not m:
+        return {}
+    return dict((o.split("=", 1) + [""])[:2] for o in m.group(1).split(",") if o)
+
+
 def _flag_kernels(flags: str) -> str:
     """The CPU kernels that ``XLA_FLAGS`` text ``flags`` asks for (one of :data:`CPU_KERNELS`)."""
-    m = _EXTRA.search(flags)
-    if not (m and MULTI_OUTPUT_FUSION in (o.split("=", 1)[0] for o in m.group(1).split(","))):
+    if MULTI_OUTPUT_FUSION not in _extra_options(flags):
         return "plain"
     isa = _ISA.search(flags)
     return "fused" if isa and isa.group(1).upper() in _NO_FMA_ISAS else "fused-fma"
+
+
+def _flag_loops(flags: str) -> str:
+    """The time loops that ``XLA_FLAGS`` text ``flags`` asks for (one of :data:`CPU_LOOPS`)."""
+    value = _extra_options(flags).get(SMALL_LOOP_BYTES, "")
+    try:
+        return "whole" if int(value) >= WHOLE_LOOP_BYTES else "split"
+    except ValueError:  # unset (XLA's default, 1 KiB: only the tiniest loops) or not a number
+        return "split"
 
 
 def cpu_kernels() -> str:
@@ -100,8 +120,15 @@ def cpu_kernels() -> str:
     return _flag_kernels(os.environ.get("XLA_FLAGS", ""))
 
 
-def use_cpu_kernels(kind: str = "plain") -> str:
-    """Choose how XLA's CPU backend forms its kernels, for this process (the CLI's ``--cpu-kernels``).
+def cpu_loops() -> str:
+    """How this process's ``XLA_FLAGS`` have XLA compile loops (one of :data:`CPU_LOOPS`;
+    :func:`use_cpu_kernels`)."""
+    return _flag_loops(os.environ.get("XLA_FLAGS", ""))
+
+
+def use_cpu_kernels(kind: str = "plain", loops: str = "split") -> str:
+    """Choose how XLA's CPU backend forms its kernels, for this process (the CLI's
+    ``--cpu-kernels`` and ``--cpu-loops``).
 
     By default XLA's CPU kernels have one output each, and a cheap value that several outputs
     need (a sine, a product of gains, a whole sub-expression) is computed again inside every
@@ -128,19 +155,36 @@ def use_cpu_kernels(kind: str = "plain") -> str:
 
     Programs compile in 0.6-0.9x the time with either fused kind.
 
+    ``loops`` says how a time loop (the ``lax.scan`` over the steps) is compiled:
+
+    * ``"split"`` (the default): XLA's runtime runs each step's kernels one by one, a few
+      microseconds of dispatch each (30-50 us per step of the component form), and splits a
+      large kernel over the device's threads.
+    * ``"whole"``: every loop is compiled as one function (XLA's small-loop hoisting with its
+      byte threshold raised above any loop): no dispatch inside the loop, the same kernels, the
+      same bits (every shipped sweep and the component form's ``sweep_10k`` grid, tested). Measured
+      on one core against ``"split"`` (docs/performance.md, "Time loops compiled whole"): the
+      component form 2.2x faster in float64 and 2.4-2.8x in float32 at 64 settings, 1.05-1.2x
+      at 1024-8192; the default engine 1.2-1.4x at 64 settings. A loop then runs on one thread,
+      so it suits one host device per core (the CLI's default), and its program compiles on one
+      thread: 1.5-2x the compilation time, which small sweeps do not win back
+      (``sweeps/quickstart.toml`` 7.6 -> 8.1 s).
+
     ``XLA_FLAGS`` is read once, when JAX creates its backends, so this must run before the
     first JAX computation. An ``XLA_FLAGS`` that already sets ``--xla_backend_extra_options``
     or ``--xla_cpu_max_isa`` wins (the user said what they want; XLA hands the extra options
-    other than :data:`MULTI_OUTPUT_FUSION` to LLVM). The flags concern the CPU backend only.
+    other than its own to LLVM). The flags concern the CPU backend only.
 
     Args:
       kind: one of :data:`CPU_KERNELS`.
+      loops: one of :data:`CPU_LOOPS`.
 
     Returns:
-      The kind in effect for the programs this process compiles (:func:`cpu_kernels`).
+      The kind in effect for the programs this process compiles (:func:`cpu_kernels`; the
+      loops in effect: :func:`cpu_loops`).
 
     Raises:
-      ValueError: for an unknown ``kind``.
+      ValueError: for an unknown ``kind`` or ``loops``.
 
     Warns:
       UserWarning: when JAX's backends have started without these flags (the choice cannot
@@ -148,18 +192,23 @@ def use_cpu_kernels(kind: str = "plain") -> str:
     """
     if kind not in CPU_KERNELS:
         raise ValueError(f"cpu kernels: got {kind!r}; allowed: {', '.join(CPU_KERNELS)}")
+    if loops not in CPU_LOOPS:
+        raise ValueError(f"cpu loops: got {loops!r}; allowed: {', '.join(CPU_LOOPS)}")
     flags = os.environ.get("XLA_FLAGS", "")
     if _EXTRA.search(flags) or _ISA.search(flags):
         return _flag_kernels(flags)
     if kind == "fused" and platform.machine().lower() not in _X86:
         kind = "plain"  # FMA stays on elsewhere, and with it the dependence on how kernels group
-    if kind == "plain":
+    options = ([MULTI_OUTPUT_FUSION] if kind != "plain" else []) + (
+        [f"{SMALL_LOOP_BYTES}={WHOLE_LOOP_BYTES}"] if loops == "whole" else [])
+    if not options:
         return "plain"
     if _backends_started():
+        asked = ", ".join(f"{a}={v!r}" for a, v in (("kind", kind), ("loops", loops)) if v not in ("plain", "split"))
         warnings.warn(f"cpu kernels: JAX's backends have started, so XLA_FLAGS are read already; "
-                      f"call smojax.use_cpu_kernels({kind!r}) before the first JAX computation", stacklevel=2)
+                      f"call smojax.use_cpu_kernels({asked}) before the first JAX computation", stacklevel=2)
         return "plain"
-    add = f"--xla_backend_extra_options={MULTI_OUTPUT_FUSION}" + (" --xla_cpu_max_isa=AVX" if kind == "fused" else "")
+    add = f"--xla_backend_extra_options={','.join(options)}" + (" --xla_cpu_max_isa=AVX" if kind == "fused" else "")
     os.environ["XLA_FLAGS"] = f"{flags} {add}".strip()
     return kind
 

@@ -25,9 +25,10 @@ TOPIC = "smojax-progress"
 
 
 @functools.lru_cache(maxsize=8)
-def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str, kernels: str = "plain") -> Sweep:
+def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str, kernels: str = "plain",
+                  loops: str = "split") -> Sweep:
     """The sweep in this worker process (loaded once per file; x64, devices and the submitting
-    process's CPU kernels set first)."""
+    process's CPU kernels and loops set first)."""
     import jax
 
     from smojax.engine.runtime import use_cpu_kernels, use_host_devices
@@ -42,7 +43,7 @@ def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str, k
         # one worker per core: XLA's own thread pool would oversubscribe the cores
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
     use_host_devices(threads)
-    use_cpu_kernels(kernels)  # the submitting process's (a worker started elsewhere has its own XLA_FLAGS)
+    use_cpu_kernels(kernels, loops)  # the submitting process's (a worker started elsewhere has its own XLA_FLAGS)
     jax.config.update("jax_enable_x64", True)
     if kind == "robustness":
         from smojax.studies import robustness
@@ -58,15 +59,16 @@ def _worker_sweep(kind: str, path: str, plugins: tuple[str, ...], digest: str, k
 
 
 def run_chunk_task(kind: str, path: str, plugins: tuple[str, ...], digest: str, out: str, c: int,
-                   chunk_size: int, report: bool, kernels: str = "plain") -> int:
+                   chunk_size: int, report: bool, kernels: str = "plain", loops: str = "split") -> int:
     """One chunk on a worker: simulate, write its region and its chunk file; returns ``c``.
-    ``kernels``: the submitting process's CPU kernels (:func:`smojax.engine.runtime.cpu_kernels`),
-    so that the worker compiles the same."""
+    ``kernels``, ``loops``: the submitting process's CPU kernels and loops
+    (:func:`smojax.engine.runtime.cpu_kernels`, :func:`~smojax.engine.runtime.cpu_loops`), so
+    that the worker compiles the same."""
     import jax
 
     from smojax.studies.executor import device_chunk_size, finish_chunk, run_chunk
 
-    sw = _worker_sweep(kind, path, plugins, digest, kernels)
+    sw = _worker_sweep(kind, path, plugins, digest, kernels, loops)
     size = device_chunk_size(chunk_size, len(jax.devices()))
     combo, rows = chunk_rows(sw, c, chunk_size)
     on_progress = None
@@ -129,11 +131,11 @@ def run_sweep(sw: Sweep, out: str, *, kind: str = "sweep", address: str | None =
             client.subscribe_topic(TOPIC, lambda event: bar.update(event[1]["n"]))
         from distributed import as_completed
 
-        from smojax.engine.runtime import cpu_kernels
+        from smojax.engine.runtime import cpu_kernels, cpu_loops
 
-        kernels = cpu_kernels()
+        kernels, loops = cpu_kernels(), cpu_loops()
         futures = [client.submit(run_chunk_task, kind, path, tuple(sw.plugins), sw.digest, os.path.abspath(out), c, size,
-                                 bar is not None, kernels, key=f"smojax-{sw.digest}-{size}-{c}", retries=retries, pure=False)
+                                 bar is not None, kernels, loops, key=f"smojax-{sw.digest}-{size}-{c}", retries=retries, pure=False)
                    for c in todo]
         try:
             for fut in as_completed(futures):

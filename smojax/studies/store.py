@@ -39,7 +39,7 @@ def _versions() -> dict:
 def _attrs(sw: Sweep, man: dict) -> dict:
     import jax
 
-    from smojax.engine.runtime import cpu_kernels
+    from smojax.engine.runtime import cpu_kernels, cpu_loops
 
     spec = sw.spec
     dev = jax.devices()
@@ -54,6 +54,7 @@ def _attrs(sw: Sweep, man: dict) -> dict:
         "versions": json.dumps(_versions()),
         "device": f"{dev[0].platform}:{dev[0].device_kind} x{len(dev)}",
         "cpu_kernels": cpu_kernels(),
+        "cpu_loops": cpu_loops(),
         "dtype": sw.config.dtype,
         "chunk_size": man["chunk_size"],
     }
