@@ -162,10 +162,11 @@ def use_cpu_kernels(kind: str = "plain", loops: str = "split") -> str:
       large kernel over the device's threads.
     * ``"whole"``: every loop is compiled as one function (XLA's small-loop hoisting with its
       byte threshold raised above any loop): no dispatch inside the loop, the same kernels, the
-      same bits (every shipped sweep and the component form's ``sweep_10k`` grid, tested). Measured
-      on one core against ``"split"`` (docs/performance.md, "Time loops compiled whole"): the
-      component form 2.2x faster in float64 and 2.4-2.8x in float32 at 64 settings, 1.05-1.2x
-      at 1024-8192; the default engine 1.2-1.4x at 64 settings. A loop then runs on one thread,
+      same bits (every shipped sweep and ``benchmarks/sweep_10k.toml`` compared, and
+      tests/test_cpu_kernels.py). Measured on one core against ``"split"`` (docs/performance.md,
+      "Time loops compiled whole"): the component form 2.2x faster in float64 and 2.8x in
+      float32 at 64 settings, 1.2-1.4x at 1024-8192; the default engine 1.2-1.4x at 64
+      settings and 3.7x for a single setting (unpinned). A loop then runs on one thread,
       so it suits one host device per core (the CLI's default), and its program compiles on one
       thread: 1.5-2x the compilation time, which small sweeps do not win back
       (``sweeps/quickstart.toml`` 7.6 -> 8.1 s).
