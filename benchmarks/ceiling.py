@@ -25,7 +25,9 @@ Compared in one process:
   joint angles' sines and cosines carried from the previous step (so XLA evaluates each
   once instead of once per consuming fusion), with XLA's default code generation and with
   ``codegen = "reproducible"`` (``[B,reproducible]``); and the same in the ``(2, B)`` layout
-  (``[2B]``: both robots in every kernel);
+  (``[2B]``: both robots in every kernel); ``[...,poly]``: with the vectorisable float64 ``sin``,
+  ``cos`` and ``log`` of :mod:`smojax._elementary` that the component form runs, in place of
+  XLA's float64 functions (library calls per element; in float32 the same functions);
 * ``numpy``: the same hand-written step on NumPy arrays (single-threaded).
 
 Each row also reports its fraction of the ceiling: the fastest of the tuned rows. The tuned
@@ -66,19 +68,33 @@ from smojax import batch_axes, broadcast_params, scenario, simulate_batch  # noq
 from smojax.engine.axes import take_shared  # noqa: E402
 from smojax import compile as compile_run  # noqa: E402
 from smojax.engine.codegen import jit as jit_codegen  # noqa: E402
+from smojax import _elementary  # noqa: E402
 
 DT = 1e-3
 
 
-def _jax_reference(pow_explog: bool) -> types.ModuleType:
-    """``_reference`` re-executed with ``np`` bound to ``jax.numpy``."""
+def _numpy_like(poly: bool):
+    """``jax.numpy``, or with ``poly`` a stand-in whose ``sin``/``cos``/``log`` are smojax's
+    vectorisable ones (:mod:`smojax._elementary`, kind ``"vectorised"``)."""
+    if not poly:
+        return jnp
+    ns = types.SimpleNamespace(**{k: getattr(jnp, k) for k in dir(jnp) if not k.startswith("_")})
+    ns.sin = lambda x: _elementary.sin(x, "vectorised")
+    ns.cos = lambda x: _elementary.sincos(x, "vectorised")[1]
+    ns.log = lambda x: _elementary.log(x, "vectorised")
+    return ns
+
+
+def _jax_reference(pow_explog: bool, poly: bool = False) -> types.ModuleType:
+    """``_reference`` re-executed with ``np`` bound to ``jax.numpy`` (:func:`_numpy_like`)."""
     with open(ref.__file__) as f:
         src = f.read()
     mod = types.ModuleType("_reference_jax")
     exec(compile(src, ref.__file__, "exec"), mod.__dict__)
-    mod.np = jnp
+    xp = _numpy_like(poly)
+    mod.np = xp
     if pow_explog:
-        mod._pow = lambda x, a: jnp.where(x > 0, jnp.exp(a * jnp.log(jnp.where(x > 0, x, 1.0))), 0.0)
+        mod._pow = lambda x, a: jnp.where(x > 0, jnp.exp(a * xp.log(jnp.where(x > 0, x, 1.0))), 0.0)
     return mod
 
 
@@ -112,8 +128,8 @@ def bench_engine(B, dtype, n, engine="reference", codegen="reproducible", shared
     return B * n / w, _hlo_stats(compile_run(cfg, batched=True, in_axes=in_axes).lower(bp).compile())
 
 
-def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=False):
-    m = _jax_reference(pow_explog=tuned)
+def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=False, poly=False):
+    m = _jax_reference(pow_explog=tuned, poly=poly)
     p, _ = scenario("joint")
     P = [np.asarray(x, dtype) for x in ref.params_from(p)]
     s = [np.asarray(x, dtype) for x in ref.initial_state(p, B, dtype)]
@@ -130,7 +146,12 @@ def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=Fal
     else:
         P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in P)
         S = tuple(jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 0) for i in range(6))
-    trig = lambda a, b: (jnp.cos(a), jnp.sin(a), jnp.cos(b), jnp.sin(b))  # noqa: E731
+    if poly:
+        def trig(a, b):
+            (sa, ca), (sb, cb) = _elementary.sincos(a, "vectorised"), _elementary.sincos(b, "vectorised")
+            return ca, sa, cb, sb
+    else:
+        trig = lambda a, b: (jnp.cos(a), jnp.sin(a), jnp.cos(b), jnp.sin(b))  # noqa: E731
 
     def run(S, P):
         def body(c, k):
@@ -193,13 +214,24 @@ def main():
             rows.append(("xla_scalar_tuned[B]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True))
             rows.append(("xla_scalar_tuned[B,reproducible]",)
                         + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True, codegen="reproducible"))
-            ceiling = max(r[1] for r in rows[-3:])  # the fastest tuned formulation and code generation
+            poly = dtype_name == "float64"  # float32: the polynomial kind is XLA's functions anyway
+            if poly:
+                rows.append(("xla_scalar_tuned[2B,poly]",) + bench_xla_scalar(B, dtype, args.steps, "2B", tuned=True,
+                                                                              poly=True))
+                rows.append(("xla_scalar_tuned[B,poly]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True,
+                                                                             poly=True))
+            ceiling = max(r[1] for r in rows if r[0].startswith("xla_scalar_tuned"))  # the fastest tuned row
             rows.append(("xla_scalar_tuned[2B,shared]",) + bench_xla_scalar(B, dtype, args.steps, "2B", tuned=True,
                                                                              shared=True))
             rows.append(("xla_scalar_tuned[B,shared]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True,
                                                                            shared=True))
+            if poly:
+                rows.append(("xla_scalar_tuned[2B,shared,poly]",) + bench_xla_scalar(
+                    B, dtype, args.steps, "2B", tuned=True, shared=True, poly=True))
+                rows.append(("xla_scalar_tuned[B,shared,poly]",) + bench_xla_scalar(
+                    B, dtype, args.steps, "B", tuned=True, shared=True, poly=True))
             # rows with one parameter set for the batch against the fastest such hand-written row
-            ceiling_shared = max(ceiling, max(r[1] for r in rows[-2:]))
+            ceiling_shared = max(ceiling, max(r[1] for r in rows if "tuned" in r[0] and "shared" in r[0]))
             for impl, rate, stats in rows:
                 top = ceiling_shared if "shared" in impl else ceiling
                 records.append({"impl": impl, "dtype": dtype_name, "batch": B, "integrator": "semi_implicit",

@@ -47,17 +47,26 @@ def test_reference_traced_with_jax_numpy_equals_numpy(scheme):
     np.testing.assert_allclose(np.stack(got), np.stack(want), rtol=0, atol=1e-12)
 
 
-def test_carried_trig_and_explog_variant_is_the_same_step():
-    """``xla_scalar_tuned`` may reorder floating point, not change the mathematics."""
+@pytest.mark.parametrize("poly", [False, True])
+def test_carried_trig_and_explog_variant_is_the_same_step(poly):
+    """``xla_scalar_tuned`` may reorder floating point, not change the mathematics; with
+    ``poly`` (``[...,poly]``) it runs smojax's vectorisable sines, cosines and logarithm."""
     import jax
     import jax.numpy as jnp
+
+    from smojax import _elementary
 
     p, _ = scenario("joint")
     P = tuple(jnp.asarray(x) for x in ref.params_from(p))
     s = tuple(jnp.asarray(x) for x in ref.initial_state(p, 2))
-    m = ceiling._jax_reference(pow_explog=True)
+    m = ceiling._jax_reference(pow_explog=True, poly=poly)
     qa1, qa2, wa1, wa2, da1, da2, qb1, qb2, wb1, wb2, db1, db2 = s
-    trig = (jnp.cos(qa1), jnp.sin(qa1), jnp.cos(qa2), jnp.sin(qa2))
+    if poly:
+        (s1, c1), (s2, c2) = (_elementary.sincos(x, "vectorised") for x in (qa1, qa2))
+        trig = (c1, s1, c2, s2)
+        assert m.np.sin is not jnp.sin and m.np.log is not jnp.log
+    else:
+        trig = (jnp.cos(qa1), jnp.sin(qa1), jnp.cos(qa2), jnp.sin(qa2))
     with jax.numpy_dtype_promotion("standard"):
         got = m._semi_implicit(0.0, 1e-3, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2, trig)
     want = ref._semi_implicit(0.0, 1e-3, tuple(np.asarray(x) for x in P), 0, *[np.asarray(x) for x in
