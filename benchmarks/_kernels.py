@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-KINDS = ("fused", "fused-fma", "plain")
-LOOPS = ("split", "whole")
+from smojax.engine.runtime import CPU_KERNELS as KINDS, CPU_LOOPS as LOOPS  # noqa: E402  (no computation)
 
 
 def _option(argv: list[str], name: str, default: str) -> str:

@@ -74,14 +74,14 @@ DT = 1e-3
 
 
 def _numpy_like(poly: bool):
-    """``jax.numpy``, or with ``poly`` a stand-in whose ``sin``/``cos``/``log`` are smojax's
-    vectorisable ones (:mod:`smojax._elementary`, kind ``"vectorised"``)."""
-    if not poly:
-        return jnp
+    """``jax.numpy`` with smojax's elementary functions of kind ``"vectorised"`` (with ``poly``)
+    or ``"xla"`` for ``sin``/``cos``/``log`` (:mod:`smojax._elementary`), and ``sincos``."""
+    kind = "vectorised" if poly else "xla"
     ns = types.SimpleNamespace(**{k: getattr(jnp, k) for k in dir(jnp) if not k.startswith("_")})
-    ns.sin = lambda x: _elementary.sin(x, "vectorised")
-    ns.cos = lambda x: _elementary.sincos(x, "vectorised")[1]
-    ns.log = lambda x: _elementary.log(x, "vectorised")
+    ns.sincos = lambda x: _elementary.sincos(x, kind)
+    ns.sin = lambda x: _elementary.sin(x, kind)
+    ns.cos = lambda x: _elementary.sincos(x, kind)[1]
+    ns.log = lambda x: _elementary.log(x, kind)
     return ns
 
 
@@ -146,12 +146,9 @@ def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=Fal
     else:
         P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in P)
         S = tuple(jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 0) for i in range(6))
-    if poly:
-        def trig(a, b):
-            (sa, ca), (sb, cb) = _elementary.sincos(a, "vectorised"), _elementary.sincos(b, "vectorised")
-            return ca, sa, cb, sb
-    else:
-        trig = lambda a, b: (jnp.cos(a), jnp.sin(a), jnp.cos(b), jnp.sin(b))  # noqa: E731
+    def trig(a, b):
+        (sa, ca), (sb, cb) = m.np.sincos(a), m.np.sincos(b)
+        return ca, sa, cb, sb
 
     def run(S, P):
         def body(c, k):

@@ -85,8 +85,10 @@ def _kernel_flags(kernels: str) -> str:
     kind, _, loops = kernels.partition("+")
     if kind == "whole":
         kind, loops = "plain", "whole"
-    options = (["xla_cpu_use_multi_output_fusion"] if kind in ("fused", "fused-fma") else []) + (
-        [f"xla_cpu_small_while_loop_byte_threshold={1 << 50}"] if loops == "whole" else [])
+    from smojax.engine.runtime import MULTI_OUTPUT_FUSION, SMALL_LOOP_BYTES, WHOLE_LOOP_BYTES  # this tree's names
+
+    options = ([MULTI_OUTPUT_FUSION] if kind in ("fused", "fused-fma") else []) + (
+        [f"{SMALL_LOOP_BYTES}={WHOLE_LOOP_BYTES}"] if loops == "whole" else [])
     if not options:
         return ""
     return f"--xla_backend_extra_options={','.join(options)}" + (" --xla_cpu_max_isa=AVX" if kind == "fused" else "")

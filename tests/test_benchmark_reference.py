@@ -64,9 +64,10 @@ def test_carried_trig_and_explog_variant_is_the_same_step(poly):
     if poly:
         (s1, c1), (s2, c2) = (_elementary.sincos(x, "vectorised") for x in (qa1, qa2))
         trig = (c1, s1, c2, s2)
-        assert m.np.sin is not jnp.sin and m.np.log is not jnp.log
     else:
         trig = (jnp.cos(qa1), jnp.sin(qa1), jnp.cos(qa2), jnp.sin(qa2))
+    for f in (m.np.sin, m.np.log):  # XLA's functions, or polynomials without them
+        assert (" sin " in str(jax.make_jaxpr(f)(qa1)) or " log " in str(jax.make_jaxpr(f)(qa1))) != poly
     with jax.numpy_dtype_promotion("standard"):
         got = m._semi_implicit(0.0, 1e-3, P, 0, qa1, qa2, wa1, wa2, qb1, qb2, wb1, wb2, da1, da2, trig)
     want = ref._semi_implicit(0.0, 1e-3, tuple(np.asarray(x) for x in P), 0, *[np.asarray(x) for x in
