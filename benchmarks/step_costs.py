@@ -28,7 +28,8 @@ first variant):
 * ``devices``: one program per host device (one compilation each) against the batch sharded over
   all host devices in one ``shard_map`` program (one compilation): first call, bits, rates;
 * ``build``: where building a program goes: tracing (unbatched, one ``vmap``, the rows' two),
-  lowering and XLA's compilation with rows and on one axis, and one traced operation's cost;
+  lowering and XLA's compilation with rows, on one axis and with shared parameters (and the
+  compiled programs' sizes), and one traced operation's cost;
 * ``optlevel``: XLA's backend (LLVM) optimisation levels 3 to 0: compile time and rate;
 * ``simulate``: ``simulate``'s eager per-leaf batch of two against two small jitted helpers;
 * ``outputs``: a loop whose carry is 64 scalar leaves per setting, each updated from three
@@ -417,9 +418,13 @@ def part_build(rounds):
     float64, 0.2 s horizon; best of ``rounds``, every cache cleared before each): tracing the
     single-setting run to a jaxpr, then under one ``vmap`` (one axis) and under two (the
     component form's rows, ``smojax.engine.rows``); ``lower`` and XLA's ``compile`` of the
-    batched program with its rows and with one axis; and what tracing one operation costs
+    batched program with its rows, with one axis, and with its rows and ``task.k5`` the only
+    batched leaf (``shared``: the others shared, as in a sweep; ``in_axes``), and each of those
+    programs' lines of compiled HLO; and what tracing one operation costs
     written with ``jax.Array`` operators (``jnp``'s jitted ufuncs) or with ``lax`` directly."""
+    from smojax import batch_axes
     from smojax.engine import rows
+    from smojax.engine.axes import take_shared
 
     applies = rows.applies
     for scen in ("s1", "joint"):
@@ -428,7 +433,7 @@ def part_build(rounds):
             g = lambda q, cfg=cfg: sim.run(q, cfg).metrics  # noqa: E731
             bp = broadcast_params(p, 64)
             bp2 = jax.tree_util.tree_map(lambda x: x.reshape((4, 16) + x.shape[1:]), bp)
-            best, counts = {}, {}
+            best, counts, lines = {}, {}, {}
             for _ in range(rounds):
                 for name, fn, arg in (("trace", g, p), ("vmap", jax.vmap(g), bp),
                                       ("vmap(vmap)", jax.vmap(jax.vmap(g)), bp2)):
@@ -437,21 +442,24 @@ def part_build(rounds):
                         best[name] = min(best.get(name, 1e9), _timed(lambda: jax.make_jaxpr(fn)(arg)))
                     if name != "trace":
                         counts[name] = passes
-                for layout in ("rows", "one axis"):
-                    rows.applies = applies if layout == "rows" else (lambda *a: False)
+                for layout in ("rows", "one axis", "shared"):
+                    rows.applies = applies if layout != "one axis" else (lambda *a: False)
                     sim._cached.cache_clear()
                     jax.clear_caches()
-                    fn = sim.compile(cfg, True)
+                    ia = batch_axes(p, ["task.k5"]) if layout == "shared" else 0
+                    fn = sim.compile(cfg, True, in_axes=ia)
                     t0 = time.perf_counter()
-                    lo = fn.lower(bp)
+                    lo = fn.lower(take_shared(bp, ia) if layout == "shared" else bp)
                     t1 = time.perf_counter()
-                    lo.compile()
+                    lines[layout] = lo.compile().as_text().count("\n")
                     t2 = time.perf_counter()
                     best[f"lower[{layout}]"] = min(best.get(f"lower[{layout}]", 1e9), t1 - t0)
                     best[f"compile[{layout}]"] = min(best.get(f"compile[{layout}]", 1e9), t2 - t1)
             rows.applies = applies
             sim._cached.cache_clear()
             print(f"build {scen} {engine}: " + "  ".join(f"{k} {v:.2f} s" for k, v in best.items()), flush=True)
+            print(f"build {scen} {engine}, lines of compiled HLO: "
+                  + "  ".join(f"{k} {v}" for k, v in lines.items()), flush=True)
             print(f"build {scen} {engine}, jaxprs batched (scan bodies, cond branches): "
                   + "  ".join(f"{k} {c['scan']}, {c['cond']}" for k, c in counts.items()), flush=True)
 

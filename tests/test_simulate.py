@@ -1,6 +1,7 @@
 """simulate / simulate_batch: vmap == loop, jit == no-jit, caching, status isolation, dtypes."""
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -99,6 +100,57 @@ def test_a_run_traces_the_step_once(monkeypatch, save_every):
     p, cfg = scenario("s1", horizon=0.02, save_every=save_every)
     jax.make_jaxpr(lambda q: sim.run(q, cfg))(p)
     assert len(calls) == 1
+
+
+def _scan_carry(jaxpr):
+    """The carry operands of the (one) ``scan`` in ``jaxpr`` (searched through nested jaxprs)."""
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "scan":
+            k = eqn.params["num_consts"]
+            return eqn.invars[k:k + eqn.params["num_carry"]]
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            found = _scan_carry(sub)
+            if found is not None:
+                return found
+    return None
+
+
+@pytest.mark.parametrize("engine", ["reference", "components"])
+def test_shared_parameters_start_every_carry_leaf_batched(engine):
+    """With one swept leaf and every other parameter shared, each carry leaf but the step counter
+    enters the time loop with the batch axis (tied to the setting), so ``lax.scan`` batches
+    its body once; among them the component form's exogenous sines, which depend on shared
+    parameters alone."""
+    from smojax.engine import axes
+    from smojax.engine import simulate as sim
+
+    p, cfg = scenario("s1", horizon=0.01, engine=engine)
+    ia = smojax.batch_axes(p, ["task.k5"])
+    shared = axes.take_shared(smojax.broadcast_params(p, 3), ia)
+    fn = jax.vmap(lambda q: sim.run(q, cfg), in_axes=(axes.tree(axes.normalise(ia)),))
+    carry = _scan_carry(jax.make_jaxpr(fn)(shared).jaxpr)
+    shapes = [v.aval.shape for v in carry]
+    assert shapes[0] == () and len(shapes) > 20
+    assert all(s[:1] == (3,) for s in shapes[1:]), shapes
+
+
+def test_the_tie_to_the_setting_compiles_to_nothing():
+    """``_tie`` makes the initial carry depend on every parameter leaf (for ``vmap``) without
+    computing anything: with 200 parameter leaves, the compiled program of a tied carry holds no
+    arithmetic, only the carry's values."""
+    from smojax.engine import simulate as sim
+
+    params = {"w": [jnp.full((2,), float(i)) for i in range(150)], "n": [jnp.arange(3) + i for i in range(40)],
+              "flag": [jnp.asarray(True)] * 10}
+    carry = (jnp.int32(0), jnp.array([1.0, jnp.inf]), (jnp.float32(2.0), jnp.zeros((), jnp.int32)))
+    tied = jax.jit(jax.vmap(lambda c, q: sim._tie(c, q), in_axes=(None, 0)))
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), params)
+    out = tied(carry, batch)
+    np.testing.assert_array_equal(out[1], np.array([[1.0, np.inf]] * 2))
+    assert out[2][0].shape == out[2][1].shape == (2,)
+    txt = tied.lower(carry, batch).compile().as_text()
+    ops = {op for op in ("multiply", "add", "compare", "select", "bitcast-convert") if f" {op}(" in txt}
+    assert not ops, ops
 
 
 @pytest.mark.parametrize("engine", ["reference", "components"])

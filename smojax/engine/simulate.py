@@ -104,19 +104,34 @@ def _steps(n: int, indexed: bool = True):
     return jnp.arange(n, dtype=jnp.int32) if indexed else None
 
 
-def _per_setting(tree, like):
-    """``tree`` unchanged in value, tied to ``like`` (a leaf of the setting's state).
+def _zero_of(x) -> jax.Array:
+    """An int32 zero computed from ``x``'s first element: batched under ``vmap`` where ``x`` is.
 
-    ``where(like == like, x, x)`` is ``x`` for every ``like`` (XLA folds it away, the compiled
-    program is unchanged); it only makes ``tree``'s leaves depend on the setting. Under ``vmap``
+    The element's bits (floating point) or value (integer, bool) times zero. XLA folds an
+    integer product with zero to the constant, so the compiled program computes nothing for
+    it; ``0.0 * x`` would stay (it is NaN where ``x`` is infinite or NaN), and in a program
+    that ties every carry leaf to every parameter leaf that was a chain of ~300 operations
+    fused into each initial-carry kernel: 14000 of S1's 32000 lines of compiled HLO and 1-2 s of
+    XLA's compilation (docs/performance.md).
+    """
+    x = jnp.reshape(x, (-1,))[0]
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        x = jax.lax.bitcast_convert_type(x, jnp.dtype(f"int{8 * x.dtype.itemsize}"))
+    return x.astype(jnp.int32) * 0
+
+
+def _per_setting(tree, zero):
+    """``tree`` unchanged in value, tied to ``zero`` (:func:`_zero_of` of the setting's leaves).
+
+    ``where(zero == 0, x, x)`` is ``x``, and XLA folds it away with ``zero``: the compiled
+    program holds none of it; it only makes ``tree``'s leaves depend on the setting. Under ``vmap``
     the constant initial values (metric accumulators, status, failure time, an empty record)
     then start batched, as the loop makes them after one step, and ``lax.scan``'s batching rule,
     which batches the loop body again until the set of batched carry leaves stops changing,
     batches it once instead of twice: 0.2-0.4 s less to build a batched program
     (``python benchmarks/step_costs.py --part build``).
     """
-    ref = jnp.reshape(like, (-1,))[0]
-    same = ref == ref
+    same = zero == 0
     return jax.tree_util.tree_map(lambda x: jnp.where(same, x, x), tree)
 
 
@@ -130,13 +145,11 @@ def _tie(carry, p: Params):
     segments (:func:`compile_segmented`) passes every leaf between its calls batched. Tied to
     every parameter leaf, each carry leaf is batched from the start in both, and the two give
     the same bits (tests/test_progress.py)."""
-    like = jax.tree_util.tree_leaves(carry[1])[0]
-    ref = jnp.reshape(like, (-1,))[0]
+    zero = _zero_of(jax.tree_util.tree_leaves(carry[1])[0])
     for x in jax.tree_util.tree_leaves(p):
-        x = jnp.reshape(x, (-1,))
-        if x.size:
-            ref = ref + jnp.zeros_like(ref) * x[0].astype(ref.dtype)
-    return (carry[0],) + tuple(_per_setting(c, ref) for c in carry[1:])
+        if jnp.size(x):
+            zero = zero + _zero_of(x)
+    return (carry[0],) + tuple(_per_setting(c, zero) for c in carry[1:])
 
 
 def scan_checkpointed(body, carry, n: int, indexed: bool = True):
@@ -203,7 +216,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
                 return (c3, rec), None
 
             rec0 = zeros_of(rec_shapes)
-            rec0 = _per_setting(rec0, jax.tree_util.tree_leaves(c[1])[0])
+            rec0 = _per_setting(rec0, _zero_of(jax.tree_util.tree_leaves(c[1])[0]))
             (c, rec), _ = jax.lax.scan(inner, (c, rec0), idx)
             return c, rec
 
