@@ -39,6 +39,7 @@ from jax import lax
 
 KINDS = ("xla", "vectorised")
 _KIND = contextvars.ContextVar("smojax_elementary_kind", default="xla")
+_HOLD = contextvars.ContextVar("smojax_elementary_hold", default=None)
 
 
 @contextlib.contextmanager
@@ -60,6 +61,23 @@ def functions(kind: str):
 def active() -> str:
     """The kind in effect (:func:`functions`)."""
     return _KIND.get()
+
+
+@contextlib.contextmanager
+def held(hold):
+    """Trace the code inside with each float64 polynomial :func:`log` evaluated as ``hold(fn)``,
+    ``fn()`` being the logarithm (``None``: as it is). XLA's own functions (kind ``"xla"``,
+    float32) are left as they are: in float32 holding them measured 0.97-0.98x.
+
+    The component-form step passes a materialisation point (a conditional whose results are
+    buffers), so that each logarithm is a kernel of its own instead of the head of its power's
+    ``exp(a log x)`` kernel (:mod:`smojax.engine.components`).
+    """
+    token = _HOLD.set(hold)
+    try:
+        yield
+    finally:
+        _HOLD.reset(token)
 
 
 # pi to 60 significant digits, for the splits below
@@ -189,9 +207,13 @@ def sincos(x, kind: str | None = None):
 
 
 def log(x, kind: str | None = None):
-    """Natural logarithm; ``kind`` as for :func:`sincos`."""
+    """Natural logarithm; ``kind`` as for :func:`sincos`. The float64 polynomial goes through the
+    hold in effect (:func:`held`); XLA's functions do not."""
     x = jnp.asarray(x)
-    return jnp.log(x) if _library(x, kind) else _log_v(x)
+    if _library(x, kind):
+        return jnp.log(x)
+    hold = _HOLD.get()
+    return _log_v(x) if hold is None else hold(lambda: _log_v(x))
 
 
 def sin(x, kind: str | None = None):

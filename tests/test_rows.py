@@ -147,3 +147,43 @@ def test_a_batch_gets_tiles_for_the_cores_each_device_has_and_its_float_size(mon
     simulate._batch(_one, c, devices=("d0", "d1"))
     simulate._batch(_one, dataclasses.replace(c, dtype="float64"), devices=tuple(range(16)))
     assert got == [(8, 4), (4, 4), (1, 8)]
+
+
+def test_the_rows_per_kernel_are_known_while_the_batch_is_traced(monkeypatch):
+    seen = []
+
+    def fn(x):
+        seen.append(rows.rows_per_kernel())
+        return x * 2.0
+
+    assert rows.rows_per_kernel() is None
+    rows.in_rows(fn)(jnp.ones(3 * rows.WIDTH))
+    monkeypatch.setattr(rows, "_ONE_TILE", 1)
+    monkeypatch.setattr(rows, "_TILE_RANGE", (1, 1))
+    monkeypatch.setattr(rows, "TILE_ROWS", 1)
+    rows.in_rows(fn)(jnp.ones(3 * rows.WIDTH + 1))  # four tiles of one row
+    assert seen == [3, 1] and rows.rows_per_kernel() is None
+
+
+def test_held_logarithms_keep_every_bit(monkeypatch):
+    """The component step evaluates each power's float64 logarithm in a kernel of its own (a
+    conditional) from ``HELD_LOGS_ROWS`` rows per kernel. Held or not, every result has the same
+    bits, so the batch size at which the step switches never shows in a setting's bits."""
+    from smojax.engine import components, simulate
+
+    p, c = smojax.scenario("s1", horizon=0.03, dt=1e-3, engine="components")
+    rng = np.random.default_rng(4)
+    pb = smojax.broadcast_params(p, 5)
+    pb = pb._replace(init=pb.init._replace(q0=pb.init.q0 + 0.05 * rng.normal(size=pb.init.q0.shape)))
+    out, conds = {}, {}
+    for name, from_rows in (("held", 1), ("not held", 10**9)):
+        monkeypatch.setattr(components, "HELD_LOGS_ROWS", from_rows)
+        simulate._cached.cache_clear()
+        fn = smojax.compile(c, batched=True)
+        conds[name] = fn.lower(pb).compile().as_text().count(" conditional(")
+        out[name] = fn(pb)
+    simulate._cached.cache_clear()
+    assert conds["held"] > conds["not held"] + 8, conds  # S1's step has more than eight powers
+    for a, b in zip(jax.tree_util.tree_leaves(out["held"]), jax.tree_util.tree_leaves(out["not held"]), strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    assert len({float(x) for x in out["held"].metrics.eps_final_mm}) == 5

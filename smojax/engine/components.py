@@ -11,7 +11,9 @@ written for XLA's CPU backend:
 * the joint angles' sines and cosines (:class:`~smojax.physics.components.Trig`) are
   computed once per step, at its end, and carried to the next step in the scan carry, so
   XLA cannot re-evaluate them inside every fusion that reads them;
-* powers are ``exp(a log |x|)``.
+* powers are ``exp(a log |x|)``, and in large batches (:data:`HELD_LOGS_ROWS` rows or more
+  per kernel) or with time loops compiled whole each logarithm is a kernel of its own
+  (:func:`holds_logs`).
 
 The carry is ``(n, state, trig, acc, status, t_fail, channel)``; :func:`to_reference`
 turns the component state into the reference :class:`~smojax.engine.state.State`
@@ -31,7 +33,7 @@ from smojax import _elementary
 from smojax._algebra import Mat2, Vec2, vec, zeros_vec
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.controllers.protocol import ComponentLaw, Measurements, Side, View
-from smojax.engine import cintegrators, runtime
+from smojax.engine import cintegrators, rows, runtime
 from smojax.engine._tracing import traced_split, zeros_of
 from smojax.engine.metrics import Acc
 from smojax.engine.metrics import update_c as metrics_update
@@ -294,6 +296,33 @@ def _materialize(fn, token):
     return split.rebuild(jax.lax.cond(token, split.computed, lambda: zeros_of(split.shapes)))
 
 
+HELD_LOGS_ROWS = 4  # rows per kernel (256 settings) from which the powers' logarithms are held
+
+
+def holds_logs() -> bool:
+    """Whether the step being traced evaluates each power's float64 logarithm in a kernel of its own.
+
+    A power ``exp(a log x)`` is one kernel: the logarithm's polynomial (about 40 operations;
+    :mod:`smojax._elementary`) and ``exp`` in one long dependency chain per element, which LLVM vectorises but
+    does not interleave. Held at a materialisation point (:func:`_materialize`), the logarithm
+    is a kernel of its own and the power a short one: the same bits, S1's step on one core
+    1.08-1.11x faster from 512 settings per kernel and 1.04x at 256, but 0.93x at 64, where
+    each of the extra kernels' dispatch (about 0.1 us; XLA's runtime dispatches the kernels of
+    a loop one by one) costs more than it saves. So: from :data:`HELD_LOGS_ROWS` rows per
+    kernel (:func:`smojax.engine.rows.rows_per_kernel`), and at any batch when the process
+    compiles its time loops whole (``smojax.use_cpu_kernels(..., loops="whole")``: no
+    dispatch; 1.12x at 64 settings); never under XLA's multi-output fusion, where
+    materialisation points are off (docs/performance.md, "Each power's logarithm in a kernel
+    of its own").
+    """
+    if runtime.cpu_kernels() != "plain":
+        return False
+    if runtime.cpu_loops() == "whole":
+        return True
+    k = rows.rows_per_kernel()
+    return k is not None and k >= HELD_LOGS_ROWS
+
+
 class Exo(NamedTuple):
     """The time-dependent inputs' transcendentals at one instant: each robot's disturbance
     ``d(t)`` (Vec2) and the S1/S2 lumped torque ``theta_s(t)``. Carried like :class:`Trig`."""
@@ -420,6 +449,7 @@ def make_step(p: Params, cfg: SimConfig):
     linked = cfg.channel or cfg.sensors
     dv = derive(p, cfg)  # outside the body: a loop invariant of the scan
     fields = cfg.accumulated
+    hold_logs = holds_logs()  # read while the batch is traced (the rows per kernel)
 
     def step(carry, i):
         n, x, kn, acc, status, t_fail, ch = carry
@@ -427,9 +457,11 @@ def make_step(p: Params, cfg: SimConfig):
         dtype = x.q[0].x.dtype
         t = n.astype(dtype) * dt
         li = chan.link_input(ch, p.imp, n, t, dt, cfg.n_slots, cfg.sensors, dtype) if linked else None
+        hold = (lambda fn: _materialize(fn, token)) if hold_logs else None
 
         def vf(tt, xx, kk):
-            return _materialize(lambda: vector_field(tt, xx, kk, p, cfg, li, token, dv), token)
+            with _elementary.held(hold):
+                return _materialize(lambda: vector_field(tt, xx, kk, p, cfg, li, token, dv), token)
 
         x_new, diag = integ(vf, t, x, kn, dt, adds, lambda tt, xx: known(p, tt, xx))
         kn_new = known(p, (n + 1).astype(dtype) * dt, x_new)

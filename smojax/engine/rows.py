@@ -44,6 +44,7 @@ minor axes), and off the CPU or with ``codegen = "xla"`` no bit-for-bit claim is
 
 from __future__ import annotations
 
+import contextvars
 import functools
 from typing import Callable
 
@@ -56,6 +57,14 @@ WIDTH = 64  # real places per row, every row of every batch (a multiple of every
 TILE_ROWS = 32  # rows per tile (2048 settings) that a large batch is run in, one tile after another
 _TILE_RANGE = (24, 40)  # the rows per tile allowed around TILE_ROWS, to pad as few rows as possible
 _ONE_TILE = 48  # up to this many rows (3072 settings), a batch is one tile
+_KERNEL_ROWS = contextvars.ContextVar("smojax_rows_per_kernel", default=None)
+
+
+def rows_per_kernel() -> int | None:
+    """The rows that each kernel of the batch being traced by :func:`in_rows` loops over (a
+    tile's rows), or ``None`` outside such a trace. The component step reads it to choose its
+    kernels by batch size (:mod:`smojax.engine.components`)."""
+    return _KERNEL_ROWS.get()
 
 
 def applies(engine: str, codegen_mode: str) -> bool:
@@ -152,12 +161,16 @@ def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8, in_axes: tuple
         rows, width = row_shape(size)
         n, k = tile_shape(rows, scale)
         laid = [_to_rows(x, size, n * k, width) for x in per]
-        if n == 1:
-            out = mapped(laid, shared)
-        else:
-            tiled = [x.reshape((n, k) + x.shape[1:]) for x in laid]
-            out = jax.lax.map(lambda a: mapped(a, shared), tiled)
-            out = jax.tree_util.tree_map(lambda y: y.reshape((n * k,) + y.shape[2:]), out)
+        token = _KERNEL_ROWS.set(k)
+        try:
+            if n == 1:
+                out = mapped(laid, shared)
+            else:
+                tiled = [x.reshape((n, k) + x.shape[1:]) for x in laid]
+                out = jax.lax.map(lambda a: mapped(a, shared), tiled)
+                out = jax.tree_util.tree_map(lambda y: y.reshape((n * k,) + y.shape[2:]), out)
+        finally:
+            _KERNEL_ROWS.reset(token)
         return jax.tree_util.tree_map(lambda y: _from_rows(y, size, width), out)
 
     return batched
