@@ -45,10 +45,13 @@ first variant):
   :func:`smojax.batch_axes`): S1 with ``task.k4c`` and ``task.k5`` batched (sweep_10k's axes, its
   ``[metrics] keep``, dt = 2 ms) and the joint workload with its initial state batched, both step
   forms, B = 64 / 2560 / 8192, as smojax compiles them (rows, tiles); and whether the two agree
-  to rounding.
+  to rounding;
+* ``logs``: the component step with its powers' float64 logarithms held in kernels of their own
+  against left inside their powers' kernels, B = 64 to 2048 (S1 as sweep_10k runs it and the
+  joint workload), as smojax compiles them (rows), and whether the two give the same bits.
 
 Every part but ``segments`` and ``devices`` runs on one host device (unless ``XLA_FLAGS`` says otherwise).
-The parts other than ``kinds``, ``tiles``, ``segments`` and ``devices`` compile the step on one
+The parts other than ``kinds``, ``tiles``, ``segments``, ``devices``, ``shared`` and ``logs`` compile the step on one
 batch axis (``jit(vmap(run))``) with the options they name, not in the engine's rows.
 """
 
@@ -607,10 +610,55 @@ def part_shared(rounds):
                 sim._cached.cache_clear()
 
 
+def part_logs(rounds):
+    """The powers' float64 logarithms held in kernels of their own (the default from
+    ``components.HELD_LOGS_ROWS`` rows per kernel) against left in their powers' kernels, at
+    every batch size: S1 as sweep_10k runs it (``task.k4c``, ``task.k5`` batched, its metrics,
+    dt = 2 ms) and the joint workload (``init.q0`` batched), B = 64 / 256 / 1024 / 2048, both
+    variants compiled side by side; and whether the two give the same bits. Run it under
+    ``taskset -c 1`` for per-core rates, and with ``--cpu-loops whole`` for loops compiled whole."""
+    from smojax import batch_axes, get_leaf, set_leaf
+    from smojax.engine import components, runtime
+    from smojax.engine.axes import take_shared
+
+    decide = components.holds_logs
+    whole = runtime.cpu_loops() == "whole"
+    for name, batched in (("s1", ("task.k4c", "task.k5")), ("joint", ("init.q0",))):
+        for b in (64, 256, 1024, 2048):
+            kw = dict(dt=2e-3, metrics=SWEEP_10K_KEEP) if name == "s1" else dict(dt=1e-3)
+            n = int(min(1000, max(100, 4e6 // b)))
+            p, c = scenario(name, horizon=n * kw["dt"], engine="components", **kw)
+            axes = batch_axes(p, batched)
+            rng = np.random.default_rng(0)
+            full = broadcast_params(p, b)
+            for leaf in batched:
+                x = np.asarray(get_leaf(full, leaf))
+                full = set_leaf(full, leaf, jnp.asarray(x * rng.uniform(0.5, 1.5, (b,) + (1,) * (x.ndim - 1))))
+            arg = take_shared(full, axes)
+            fns, outs = {}, {}
+            for k, held in (("in their powers", False), ("held", True)):
+                components.holds_logs = lambda held=held: held
+                sim._cached.cache_clear()
+                fns[k] = sim.compile(c, True, in_axes=axes)
+                outs[k] = jax.tree_util.tree_leaves(fns[k](arg))
+            components.holds_logs = decide
+            sim._cached.cache_clear()
+            same = all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True) for x, y in zip(*outs.values()))
+            best = {}
+            for _ in range(rounds):
+                for k, f in fns.items():
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(f(arg))
+                    best[k] = max(best.get(k, 0.0), b * n / (time.perf_counter() - t0))
+            default = "held" if whole or b >= components.HELD_LOGS_ROWS * 64 else "in their powers"
+            _print(f"logs, {name} B={b} (default: {default}; "
+                   f"bits {'the same' if same else 'differ'})", best)
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "kinds": part_kinds, "options": part_options, "rates": part_rates,
          "bits": part_bits, "segments": part_segments, "outputs": part_outputs, "metrics": part_metrics, "devices": part_devices,
          "build": part_build, "optlevel": part_optlevel, "simulate": part_simulate, "tiles": part_tiles,
-         "shared": part_shared}
+         "shared": part_shared, "logs": part_logs}
 
 
 def main():
