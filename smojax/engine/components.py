@@ -303,17 +303,18 @@ def holds_logs() -> bool:
     """Whether the step being traced evaluates each power's float64 logarithm in a kernel of its own.
 
     A power ``exp(a log x)`` is one kernel: the logarithm's polynomial (about 40 operations;
-    :mod:`smojax._elementary`) and ``exp`` in one long dependency chain per element, which LLVM vectorises but
-    does not interleave. Held at a materialisation point (:func:`_materialize`), the logarithm
-    is a kernel of its own and the power a short one: the same bits, S1's step on one core
-    1.08-1.11x faster from 512 settings per kernel and 1.04x at 256, but 0.93x at 64, where
-    each of the extra kernels' dispatch (about 0.1 us; XLA's runtime dispatches the kernels of
-    a loop one by one) costs more than it saves. So: from :data:`HELD_LOGS_ROWS` rows per
-    kernel (:func:`smojax.engine.rows.rows_per_kernel`), and at any batch when the process
-    compiles its time loops whole (``smojax.use_cpu_kernels(..., loops="whole")``: no
-    dispatch; 1.12x at 64 settings); never under XLA's multi-output fusion, where
-    materialisation points are off (docs/performance.md, "Each power's logarithm in a kernel
-    of its own").
+    :mod:`smojax._elementary`) and ``exp`` in one long dependency chain per element, which
+    LLVM vectorises but does not interleave. Held at a materialisation point
+    (:func:`_materialize`), the logarithm is a kernel of its own and the power a short one: the
+    same bits, and on one core (``taskset -c 1 python benchmarks/step_costs.py --part logs``)
+    S1 and the joint workload 1.07-1.10x faster at 1024-2048 settings per kernel and
+    1.02-1.03x at 256, but 0.94-0.98x at 64, where the extra kernels' dispatch (about 0.1 us
+    each; XLA's runtime dispatches the kernels of a loop one by one) costs more than it saves.
+    So: from :data:`HELD_LOGS_ROWS` rows per kernel
+    (:func:`smojax.engine.rows.rows_per_kernel`), and at any batch when the process compiles
+    its time loops whole (``smojax.use_cpu_kernels(..., loops="whole")``: no dispatch;
+    1.06-1.14x from 64 settings); never under XLA's multi-output fusion, where materialisation
+    points are off (docs/performance.md, "Each power's logarithm in a kernel of its own").
     """
     if runtime.cpu_kernels() != "plain":
         return False
