@@ -577,24 +577,31 @@ def part_tiles(rounds):
     _print("one pass, s1 float64, by batch size", rates)
 
 
-def part_shared(rounds):
-    """Every leaf batched against the swept leaves alone, shared parameters (``in_axes``)."""
+def _swept_batch(p, batched, b: int):
+    """``(in_axes, full, shared)`` for ``b`` distinct settings of ``p``: each leaf named in
+    ``batched`` scaled by 0.5-1.5 per setting (seed 0), ``full`` with every leaf batched and
+    ``shared`` the same batch with the other leaves shared (``in_axes``)."""
     from smojax import batch_axes, get_leaf, set_leaf
     from smojax.engine.axes import take_shared
 
+    axes = batch_axes(p, batched)
+    rng = np.random.default_rng(0)
+    full = broadcast_params(p, b)
+    for leaf in batched:
+        x = np.asarray(get_leaf(full, leaf))
+        full = set_leaf(full, leaf, jnp.asarray(x * rng.uniform(0.5, 1.5, (b,) + (1,) * (x.ndim - 1))))
+    return axes, full, take_shared(full, axes)
+
+
+def part_shared(rounds):
+    """Every leaf batched against the swept leaves alone, shared parameters (``in_axes``)."""
     for name, batched in (("s1", ("task.k4c", "task.k5")), ("joint", ("init.q0", "init.qd0"))):
         for engine in ("components", "reference"):
             for b in (64, 2560, 8192):
                 kw = dict(dt=2e-3, metrics=SWEEP_10K_KEEP) if name == "s1" else dict(dt=1e-3)
                 n = int(min(1000, max(100, 4e6 // b)))
                 p, c = scenario(name, horizon=n * kw["dt"], engine=engine, plant_errors=False, saturation=False, **kw)
-                axes = batch_axes(p, batched)
-                rng = np.random.default_rng(0)
-                full = broadcast_params(p, b)
-                for leaf in batched:  # distinct settings: each batched leaf scaled by 0.5-1.5
-                    x = np.asarray(get_leaf(full, leaf))
-                    full = set_leaf(full, leaf, jnp.asarray(x * rng.uniform(0.5, 1.5, (b,) + (1,) * (x.ndim - 1))))
-                shared = take_shared(full, axes)
+                axes, full, shared = _swept_batch(p, batched, b)
                 sim._cached.cache_clear()
                 f_full, f_shared = sim.compile(c, True), sim.compile(c, True, in_axes=axes)
                 a, s_ = (jax.tree_util.tree_leaves(f(x).final) for f, x in ((f_full, full), (f_shared, shared)))
@@ -617,9 +624,7 @@ def part_logs(rounds):
     dt = 2 ms) and the joint workload (``init.q0`` batched), B = 64 / 256 / 1024 / 2048, both
     variants compiled side by side; and whether the two give the same bits. Run it under
     ``taskset -c 1`` for per-core rates, and with ``--cpu-loops whole`` for loops compiled whole."""
-    from smojax import batch_axes, get_leaf, set_leaf
-    from smojax.engine import components, runtime
-    from smojax.engine.axes import take_shared
+    from smojax.engine import components, rows, runtime
 
     decide = components.holds_logs
     whole = runtime.cpu_loops() == "whole"
@@ -628,13 +633,7 @@ def part_logs(rounds):
             kw = dict(dt=2e-3, metrics=SWEEP_10K_KEEP) if name == "s1" else dict(dt=1e-3)
             n = int(min(1000, max(100, 4e6 // b)))
             p, c = scenario(name, horizon=n * kw["dt"], engine="components", **kw)
-            axes = batch_axes(p, batched)
-            rng = np.random.default_rng(0)
-            full = broadcast_params(p, b)
-            for leaf in batched:
-                x = np.asarray(get_leaf(full, leaf))
-                full = set_leaf(full, leaf, jnp.asarray(x * rng.uniform(0.5, 1.5, (b,) + (1,) * (x.ndim - 1))))
-            arg = take_shared(full, axes)
+            axes, _, arg = _swept_batch(p, batched, b)
             fns, outs = {}, {}
             for k, held in (("in their powers", False), ("held", True)):
                 components.holds_logs = lambda held=held: held
@@ -650,7 +649,7 @@ def part_logs(rounds):
                     t0 = time.perf_counter()
                     jax.block_until_ready(f(arg))
                     best[k] = max(best.get(k, 0.0), b * n / (time.perf_counter() - t0))
-            default = "held" if whole or b >= components.HELD_LOGS_ROWS * 64 else "in their powers"
+            default = "held" if whole or b >= components.HELD_LOGS_ROWS * rows.WIDTH else "in their powers"
             _print(f"logs, {name} B={b} (default: {default}; "
                    f"bits {'the same' if same else 'differ'})", best)
 

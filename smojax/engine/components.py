@@ -313,11 +313,10 @@ def holds_logs() -> bool:
     So: from :data:`HELD_LOGS_ROWS` rows per kernel
     (:func:`smojax.engine.rows.rows_per_kernel`), and at any batch when the process compiles
     its time loops whole (``smojax.use_cpu_kernels(..., loops="whole")``: no dispatch;
-    1.06-1.14x from 64 settings); never under XLA's multi-output fusion, where materialisation
-    points are off (docs/performance.md, "Each power's logarithm in a kernel of its own").
+    1.06-1.14x from 64 settings). Under XLA's multi-output fusion the materialisation points
+    are off, so holding changes nothing there (docs/performance.md, "Each power's logarithm in
+    a kernel of its own").
     """
-    if runtime.cpu_kernels() != "plain":
-        return False
     if runtime.cpu_loops() == "whole":
         return True
     k = rows.rows_per_kernel()
