@@ -8,7 +8,7 @@ Usage::
 ``BEFORE`` and ``AFTER`` are git revisions of this repository (``AFTER`` defaults to the working
 tree). Each is checked out into a temporary worktree; then, ``R`` times (default 4), one
 process per revision runs the benchmark workload of ``benchmarks/throughput.py`` (joint SMOBC,
-semi-implicit, dt = 1 ms, one host device) at B = 64, 1024 and 8192 in float64 and float32,
+semi-implicit, dt = 1 ms, one host device) at B = 64, 1024 and 8192 (``--batches``) in float64 and float32,
 the two revisions alternating so that the machine's drift falls on both. Printed: each
 round's ratio after / before per row, and their median. On a shared machine a single pair can
 be off by 30 % or more; read the medians, and the spread.
@@ -42,7 +42,11 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-ROWS = [(dtype, batch) for dtype in ("float64", "float32") for batch in (64, 1024, 8192)]
+BATCHES = (64, 1024, 8192)
+
+
+def _rows(batches) -> list:
+    return [(dtype, batch) for dtype in ("float64", "float32") for batch in batches]
 
 _CHILD = r"""
 import json, sys, time
@@ -94,10 +98,10 @@ def _kernel_flags(kernels: str) -> str:
     return f"--xla_backend_extra_options={','.join(options)}" + (" --xla_cpu_max_isa=AVX" if kind == "fused" else "")
 
 
-def _rates(src: str, engine: str, cpu: int | None = None, kernels: str = "cli") -> dict:
+def _rates(src: str, engine: str, rows: list, cpu: int | None = None, kernels: str = "cli") -> dict:
     flags = f"--xla_force_host_platform_device_count=1 {_kernel_flags(kernels)}".strip()
     env = dict(os.environ, PYTHONPATH=src, XLA_FLAGS=flags)
-    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(ROWS)], env=env, cwd=src,
+    res = subprocess.run([sys.executable, "-c", _CHILD, engine, json.dumps(rows)], env=env, cwd=src,
                          capture_output=True, text=True, timeout=1800, check=True, preexec_fn=_pinned(cpu))
     line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     return json.loads(line[len("RESULT "):])
@@ -165,6 +169,8 @@ def main():
                     help="XLA's CPU kernels and loops at both revisions: the CLI's defaults (cli, XLA's own), or "
                          "one kind, 'whole' (time loops compiled whole) or 'KIND+whole' (smojax.use_cpu_kernels; "
                          "at a revision without it, the same XLA_FLAGS)")
+    ap.add_argument("--batches", type=int, nargs="+", default=list(BATCHES), metavar="B",
+                    help="batch sizes of the engine's rows (default: 64 1024 8192)")
     ap.add_argument("--cpu", type=int, default=None, metavar="N",
                     help="run every engine process on CPU N alone (per-core rates, a few %% spread)")
     args = ap.parse_args()
@@ -172,6 +178,8 @@ def main():
         ap.error(f"--sweep: got {args.sweep!r}; allowed: an existing sweep file")
     if args.rounds < 1:
         ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")
+    if any(b < 1 for b in args.batches):
+        ap.error(f"--batches: got {args.batches}; allowed: integers >= 1")
     if args.cpu is not None:
         if args.sweep is not None:
             ap.error("--cpu: not with --sweep (a sweep uses one host device per core)")
@@ -189,10 +197,11 @@ def main():
             if args.sweep is not None:
                 _compare_sweeps(before, after, args, tmp)
                 return
-            ratios = {f"{d} B={b}": [] for d, b in ROWS}
+            rows = _rows(args.batches)
+            ratios = {f"{d} B={b}": [] for d, b in rows}
             for r in range(args.rounds):
-                b, a = (_rates(before, args.engine, args.cpu, args.cpu_kernels),
-                        _rates(after, args.engine, args.cpu, args.cpu_kernels))
+                b, a = (_rates(before, args.engine, rows, args.cpu, args.cpu_kernels),
+                        _rates(after, args.engine, rows, args.cpu, args.cpu_kernels))
                 for k in ratios:
                     ratios[k].append(a[k] / b[k])
                 print(f"round {r + 1}: " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in ratios.items()), flush=True)

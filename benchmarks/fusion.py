@@ -84,7 +84,7 @@ def main():
         for engine in args.engine:
             ratios = {k: {} for k in args.kinds}
             for r in range(args.rounds):
-                rates = {k: cr._rates(cr.ROOT, engine, args.cpu, k) for k in kinds}
+                rates = {k: cr._rates(cr.ROOT, engine, cr._rows(cr.BATCHES), args.cpu, k) for k in kinds}
                 for k in args.kinds:
                     for row, v in rates[k].items():
                         ratios[k].setdefault(row, []).append(v / rates["plain"][row])

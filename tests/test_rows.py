@@ -75,26 +75,34 @@ def test_one_setting_gives_the_same_bits_in_every_place_of_a_padded_batch():
 def test_tile_shape_covers_the_rows_in_equal_tiles_of_bounded_size(n_rows):
     n, per = rows.tile_shape(n_rows)
     assert n * per >= n_rows > (n - 1) * per  # every row in a tile, no tile only padding
-    if n_rows <= 48:
-        assert (n, per) == (1, n_rows)  # a small batch is one pass, as before tiles existed
+    assert rows.spread(per)
+    if n_rows <= 48:  # a small batch is one pass, one row longer where its arrays would collide
+        assert (n, per) == (1, n_rows if rows.spread(n_rows) else n_rows + 1)
     else:
         assert 24 <= per <= 40
-        best = min(-(-n_rows // q) * q for q in range(24, 41))
+        best = min(-(-n_rows // q) * q for q in range(24, 41) if rows.spread(q))
         assert n * per == best  # the fewest padded rows any allowed size gives
-    assert rows.tile_shape(128) == (4, rows.TILE_ROWS)
+    assert rows.tile_shape(128) == (5, 26)  # not 4 x 32: 32 rows of float64 are 4 x 4096 bytes
+
+
+def test_rows_whose_arrays_are_multiples_of_4096_bytes_are_not_spread():
+    assert [r for r in range(1, 49) if not rows.spread(r)] == [8, 16, 24, 32, 40, 48]  # float64: 512 bytes a row
+    assert [r for r in range(1, 49) if not rows.spread(r, 4)] == [16, 32, 48]  # float32: 256
+    assert rows.tile_shape(8) == (1, 9) and rows.tile_shape(16, 1, 4) == (1, 17) and rows.tile_shape(8, 1, 4) == (1, 8)
 
 
 def test_tiles_grow_with_the_threads_and_for_narrower_floats(monkeypatch):
-    assert rows.tile_shape(128, 2) == (2, 64) and rows.tile_shape(96, 2) == (1, 96)
+    assert rows.tile_shape(128, 2) == (2, 65) and rows.tile_shape(95, 2) == (1, 95) and rows.tile_shape(96, 2) == (1, 97)
     seen = []  # the scale in_rows asks tile_shape for
     tile_shape = rows.tile_shape
-    monkeypatch.setattr(rows, "tile_shape", lambda n, scale=1: seen.append(scale) or tile_shape(n, scale))
+    monkeypatch.setattr(rows, "tile_shape",
+                        lambda n, scale=1, float_bytes=8: seen.append((scale, float_bytes)) or tile_shape(n, scale, float_bytes))
     k, flag = np.arange(3), np.ones(3, bool)
     x = np.ones((3, 2))
     rows.in_rows(_one, threads=3)(x, k, flag)
     rows.in_rows(_one, threads=3, float_bytes=4)(x, k, flag)
     rows.in_rows(_one, float_bytes=4)(x, k, flag)
-    assert seen == [3, 6, 2]  # a thread's share of a tile holds about the same bytes
+    assert seen == [(3, 8), (6, 4), (2, 4)]  # a thread's share of a tile holds about the same bytes
 
 
 def test_in_rows_in_tiles_equals_one_pass(monkeypatch):
@@ -189,12 +197,14 @@ def test_held_logarithms_keep_every_bit(monkeypatch):
     assert len({float(x) for x in out["held"].metrics.eps_final_mm}) == 5
 
 
-def test_one_row_is_laid_out_without_its_spare_place():
-    x = jnp.arange(10.0)
-    assert rows._to_rows(x, 10, 1, rows.WIDTH).shape == (1, rows.WIDTH)
-    assert rows._to_rows(x, 10, 2, rows.WIDTH).shape == (2, rows.WIDTH + 1)
-    assert not rows.spare_places(1) and rows.spare_places(2)
-    np.testing.assert_array_equal(np.asarray(rows._from_rows(rows._to_rows(x, 10, 1, rows.WIDTH), 10, rows.WIDTH)), np.asarray(x))
+def test_rows_are_laid_out_without_spare_places():
+    x = jnp.arange(130.0)
+    assert rows.row_shape(130) == (3, rows.WIDTH)
+    laid = rows._to_rows(x, 130, 3, rows.WIDTH)
+    assert laid.shape == (3, rows.WIDTH)
+    np.testing.assert_array_equal(np.asarray(laid[2, 130 - 128:]), np.full(rows.WIDTH - 2, 129.0))  # padding: the last setting
+    np.testing.assert_array_equal(np.asarray(rows._from_rows(laid, 130)), np.asarray(x))
+    assert rows._to_rows(x[:10], 10, 1, rows.WIDTH).shape == (1, rows.WIDTH)
 
 
 def _spread_s1(n: int, dtype: str):
@@ -210,8 +220,8 @@ def _spread_s1(n: int, dtype: str):
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_a_batch_of_one_row_gives_the_bits_of_a_batch_of_many(dtype):
-    """130 settings run in three rows with their spare places; 64 and 24 of them, in another
-    order, in one row without: every result the same bits."""
+    """130 settings run in three rows; 64 and 24 of them, in another order, in one row: every
+    result the same bits."""
     from smojax.engine import simulate
 
     pb, c = _spread_s1(130, dtype)
@@ -254,15 +264,34 @@ def _loop_arrays(hlo: str) -> dict:
     return found
 
 
-def test_the_loop_of_a_one_row_batch_holds_no_array_over_512_bytes():
-    """64 settings in float64, two (2,)-shaped leaves swept: the time loop's arrays are the
-    components of one row (64 x 8 bytes), within the size up to which XLA's CPU runtime runs a
-    loop body's kernels one after another (smojax.engine._parts, rows.spare_places)."""
+@pytest.mark.parametrize("n, dtype, row", [(64, "float64", "f64[1,64]"), (128, "float32", "f32[2,64]")])
+def test_the_loop_of_a_small_batch_holds_no_array_over_512_bytes(n, dtype, row):
+    """64 settings in float64 (one row), 128 in float32 (two), two (2,)-shaped leaves swept: the
+    time loop's arrays are the components of the batch's rows (512 bytes), within the size up
+    to which XLA's CPU runtime runs a loop body's kernels one after another
+    (smojax.engine._parts; rows without spare places, smojax.engine.rows)."""
     from smojax.engine import simulate
 
-    pb, c = _spread_s1(64, "float64")
+    pb, c = _spread_s1(n, dtype)
     simulate._cached.cache_clear()
     shapes = _loop_arrays(smojax.compile(c, batched=True).lower(pb).compile().as_text())
-    assert "f64[1,64]" in shapes
+    assert row in shapes
     big = {s: b for s, b in shapes.items() if b > 512}
     assert not big, big
+
+
+def test_a_batch_of_eight_rows_runs_in_nine():
+    """512 settings in float64: eight rows' arrays would be 4096 bytes each, so the loop runs
+    nine rows (rows.spread), and a setting's results are those of a batch of one row."""
+    from smojax.engine import simulate
+
+    pb, c = _spread_s1(512, "float64")
+    simulate._cached.cache_clear()
+    fn = smojax.compile(c, batched=True)
+    shapes = _loop_arrays(fn.lower(pb).compile().as_text())
+    assert "f64[9,64]" in shapes and "f64[8,64]" not in shapes
+    idx = np.arange(3, 512, 8)  # 64 of them, one row
+    many = jax.tree_util.tree_leaves(fn(pb))
+    one = jax.tree_util.tree_leaves(fn(jax.tree_util.tree_map(lambda x: x[idx], pb)))
+    for a, b in zip(one, many, strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b)[idx], equal_nan=True)

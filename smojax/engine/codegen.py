@@ -18,9 +18,9 @@ in a way that depends on the step's form (``engine``):
   arithmetic for every element whatever the batch size, and compile in about 0.6x the time;
 * the component form keeps XLA's fusion emitters, which vectorise its flat element-wise
   work (the loop emitters run long arithmetic chains at a quarter to a half of their speed),
-  and its batched programs lay every batch out in rows of one fixed width, each with a spare
-  last place (:mod:`smojax.engine.rows`): the code generated for a row is then the same for
-  every batch size, place and device count. Its programs are traced with the vectorisable
+  and its batched programs lay every batch out in rows of one fixed width, 64 places, which
+  leave no loop a remainder (:mod:`smojax.engine.rows`): the code generated for a row is then
+  the same for every batch size, place and device count. Its programs are traced with the vectorisable
   float64 ``sin``/``cos``/``log`` of :mod:`smojax._elementary`, which XLA's own library calls
   would keep from being vectorised (docs/performance.md, "Rows of one width").
 

@@ -167,10 +167,8 @@ class SimConfig:
         (:mod:`smojax.engine.components`; 2-vectors and 2x2 matrices as scalar components),
         on a CPU 1.0-1.7x as fast at 64 settings, 1.5-2.6x at 8192, about 10x slower for one;
         it agrees with the reference to 1e-12 per step, not bit for bit, and the sliding
-        modes grow that difference. Its batched programs run in rows of 64 settings with a
-        spare place each (:mod:`smojax.engine.rows`; a batch of up to 64 is padded to one row,
-        which needs none),
-        so that a setting's bits do not depend on its place in the batch either
+        modes grow that difference. Its batched programs run in rows of 64 settings
+        (:mod:`smojax.engine.rows`; a batch is padded to whole rows), so that a setting's bits do not depend on its place in the batch either
         (docs/performance.md).
       codegen: ``"reproducible"`` (default): on a CPU, a setting's results do not depend,
         bit for bit, on the batch it runs in (:mod:`smojax.engine.codegen`): the default

@@ -1,34 +1,34 @@
-"""The component form's batch laid out in rows, each with a spare last place (:func:`in_rows`).
+"""The component form's batch laid out in rows of one width (:func:`in_rows`).
 
 In the component form a setting's last bits depended on its *place* in a one-axis batch
 (docs/performance.md, "A setting's place in its batch"): XLA's CPU kernels loop over the
-batch axis, LLVM vectorises each loop and leaves its last one to four elements (float64) to a
-remainder loop, and a sum of two products becomes a fused multiply-add one way in
-the vectorised body and the other way in the remainder. Which settings landed in a remainder
-depended on the batch size, on where XLA split a loop for its threads, and so on the chunk
-size and the device count.
+batch axis, LLVM vectorises each loop and leaves its last elements to a remainder loop, and a
+sum of two products becomes a fused multiply-add one way in the vectorised body and the other
+way in the remainder. Which settings landed in a remainder depended on the batch size, on
+where XLA split a loop for its threads, and so on the chunk size and the device count.
 
-Laid out as ``(rows, width + 1)``, every kernel
-loops over the rows and, inside each row, over its ``width + 1`` places: the vectorised body
-covers the ``width`` settings and the remainder is the one spare place, a copy of a setting
-whose result is dropped. XLA splits its loops for threads over the rows (while there are
-enough rows), so every setting is computed by the vectorised body whatever the batch size,
-its place and the device count. The width is the same for every batch
-(:data:`WIDTH`): with XLA's fusion emitters, which the component form's programs are compiled
-with (:mod:`smojax.engine.codegen`), the code generated for a row depends on its width
-(measured: S1's 24-setting grid gave other bits in rows of 16 than of 32 places, and the
-same bits in rows of 64 for batches of 8 to 8192 settings and any permutation;
-docs/performance.md, "Rows of one width").
+Laid out as ``(rows, width)`` with :data:`WIDTH` = 64 places per row, a multiple of every
+vector width of XLA's CPU code (and of its unrolled loops), every kernel loops over whole
+rows and leaves no remainder: every setting is computed by the vectorised body whatever the
+batch size, its place and the device count. The width is the same for every batch: with
+XLA's fusion emitters, which the component form's programs are compiled with
+(:mod:`smojax.engine.codegen`), the code generated for a row depends on its width (measured:
+S1's 24-setting grid gave other bits in rows of 16 than of 32 places, and the same bits in
+rows of 64 for batches of 8 to 8192 settings and any permutation; docs/performance.md, "Rows
+of one width"). Rows used to carry a spare 65th place, a copy of a setting whose result was
+dropped, for XLA's loop emitters, which left the last one to four elements of every loop to a
+remainder whatever the length; under the fusion emitters rows of 64 give the same bits as
+rows of 65 (docs/performance.md, "Rows without spare places"), so the batch has none: 1/65 less
+work, and a float32 batch of up to 128 settings keeps its arrays within 512 bytes, the size up
+to which XLA's CPU runtime runs a loop body's kernels one after another without its dataflow
+bookkeeping ("The loop body's kernels at small batches"; a float64 batch of up to 64).
 
 XLA splits a kernel's loop for its threads into ``min(CPUs, cost / 1e5)`` parts (its cost
 model: flops, transcendentals and bytes, about 150-780 per setting for the component step's
 costliest kernels, the most with the AFC baseline), over the outermost axis alone while that
-axis has as many entries as parts, over a row too otherwise. Rows of
-:data:`WIDTH` = 64 settings give ``B / 64`` rows, as many as parts for any number of CPUs
-while no kernel costs more than ``1e5 / 64`` (about 1560) per setting. The spare places cost
-``1 / 64`` of the work in full rows; a batch of up to 64 settings is padded to one row, which
-is laid out without its spare place (:func:`spare_places`: 64 places, a loop without a
-remainder, the same bits).
+axis has as many entries as parts, over a row too otherwise. Rows of 64 settings give ``B / 64`` rows, as
+many as parts for any number of CPUs while no kernel costs more than ``1e5 / 64`` (about
+1560) per setting. A batch is padded to whole rows with copies of its last setting.
 
 A large batch runs as tiles of rows, one tile's whole run after another (``lax.map`` over
 the tiles; :func:`tile_shape`): the component step writes ~300 buffers per step, and at 8192
@@ -58,6 +58,7 @@ WIDTH = 64  # real places per row, every row of every batch (a multiple of every
 TILE_ROWS = 32  # rows per tile (2048 settings) that a large batch is run in, one tile after another
 _TILE_RANGE = (24, 40)  # the rows per tile allowed around TILE_ROWS, to pad as few rows as possible
 _ONE_TILE = 48  # up to this many rows (3072 settings), a batch is one tile
+_WAY_BYTES = 4096  # one way of an x86-64 L1 data cache (64 sets of 64-byte lines): arrays of a multiple of it collide
 _KERNEL_ROWS = contextvars.ContextVar("smojax_rows_per_kernel", default=None)
 
 
@@ -85,52 +86,52 @@ def row_shape(size: int) -> tuple[int, int]:
     return -(-size // WIDTH), WIDTH
 
 
-def tile_shape(rows: int, scale: int = 1) -> tuple[int, int]:
+def spread(rows: int, float_bytes: int = 8) -> bool:
+    """Whether arrays of ``rows`` rows of floats of ``float_bytes`` bytes lie spread over the
+    CPU's L1 cache sets: their size in bytes is not a multiple of 4096, one way of the cache.
+
+    A kernel of the step streams its dozens of operands in lockstep, element by element. XLA's
+    buffers of one size lie one after another, so where that size is a multiple of 4096 bytes
+    every operand's element ``k`` falls in the same cache set, which holds 8 lines: the loads
+    evict each other (S1 on one core, 64-wide rows of float64: 0.70-0.77 us per setting-step at
+    8, 16, 32 and 40 rows, 0.44-0.48 at 9, 17, 31, 33, 34 and 38; docs/performance.md, "Rows
+    without spare places").
+    """
+    return (rows * WIDTH * float_bytes) % _WAY_BYTES != 0
+
+
+def tile_shape(rows: int, scale: int = 1, float_bytes: int = 8) -> tuple[int, int]:
     """``(tiles, rows per tile)`` for a batch of ``rows`` rows.
 
-    Up to ``48 * scale`` rows, one tile. Above, tiles of ``24 * scale`` to ``40 * scale`` rows
-    (about ``TILE_ROWS * scale``), all of one size: the size that pads the fewest rows, then the
-    one closest to ``TILE_ROWS * scale``.
+    Up to ``48 * scale`` rows, one tile, of one padded row more where the rows' arrays would
+    not be :func:`spread`. Above, tiles of ``24 * scale`` to ``40 * scale`` rows whose arrays are
+    spread (about ``TILE_ROWS * scale``), all of one size: the size that pads the fewest rows,
+    then the one closest to ``TILE_ROWS * scale``.
 
     Args:
       rows: rows of the batch (:func:`row_shape`).
       scale: how many times :data:`TILE_ROWS` a tile holds (:func:`in_rows`: the threads that
         share a tile's kernels, times 8 bytes over the batch's float size).
+      float_bytes: the size of the batch's floats (8 for float64, 4 for float32).
     """
     if rows <= _ONE_TILE * scale:
-        return 1, rows
+        return 1, rows if spread(rows, float_bytes) else rows + 1
     lo, hi = _TILE_RANGE
-    return min(((-(-rows // per), per) for per in range(lo * scale, hi * scale + 1)),
+    sizes = [per for per in range(lo * scale, hi * scale + 1) if spread(per, float_bytes)]
+    return min(((-(-rows // per), per) for per in sizes),
                key=lambda t: (t[0] * t[1] - rows, abs(t[1] - TILE_ROWS * scale)))
 
 
 def _to_rows(x, size: int, rows: int, width: int):
-    """``(size, ...)`` -> ``(rows, width + 1, ...)``: padded with copies of the last setting,
-    each row followed by a copy of its last place; one row as ``(1, width, ...)``, without
-    (:func:`spare_places`)."""
+    """``(size, ...)`` -> ``(rows, width, ...)``: padded with copies of the last setting."""
     fill = rows * width - size
     if fill:
         x = jnp.concatenate([x, jnp.broadcast_to(x[-1:], (fill,) + x.shape[1:])])
-    x = x.reshape((rows, width) + x.shape[1:])
-    return jnp.concatenate([x, x[:, -1:]], axis=1) if spare_places(rows) else x
+    return x.reshape((rows, width) + x.shape[1:])
 
 
-def spare_places(rows: int) -> bool:
-    """Whether a batch of ``rows`` rows lays each row out with its spare place.
-
-    A batch of one row has none: a row of :data:`WIDTH` places, a multiple of every vector
-    width, leaves no remainder to a kernel's loop, so every setting is still computed by the
-    vectorised body (the same bits as in rows with a spare place: tests/test_rows.py), and
-    its arrays stay within 512 bytes in float64, the size up to which XLA's CPU runtime runs a
-    loop body's kernels one after another without its dataflow bookkeeping (S1 at 64 settings:
-    docs/performance.md, "The loop body's kernels at small batches").
-    """
-    return rows > 1
-
-
-def _from_rows(y, size: int, width: int):
-    """``(rows, width + 1, ...)`` -> ``(size, ...)``: the spare places and the padding dropped."""
-    y = y[:, :width]
+def _from_rows(y, size: int):
+    """``(rows, width, ...)`` -> ``(size, ...)``: the padding dropped."""
     return y.reshape((-1,) + y.shape[2:])[:size]
 
 
@@ -151,7 +152,7 @@ def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8, in_axes: tuple
 
     Returns:
       ``g(*args)``: every batched leaf carries a leading batch axis of one size B;
-      ``g`` runs ``vmap(vmap(fn))`` on them in ``(rows, width + 1)`` (:func:`row_shape`), a
+      ``g`` runs ``vmap(vmap(fn))`` on them in ``(rows, width)`` (:func:`row_shape`), a
       large batch in tiles of rows one after another (:func:`tile_shape`), the shared leaves
       as they are, and returns its outputs with a leading axis of B again, equal to
       ``vmap(fn)(*args)`` up to rounding, and bit for bit the same for every place, batch size
@@ -174,7 +175,7 @@ def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8, in_axes: tuple
         mapped = jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(0, None))
         size = per[0].shape[0]
         rows, width = row_shape(size)
-        n, k = tile_shape(rows, scale)
+        n, k = tile_shape(rows, scale, float_bytes)
         laid = [_to_rows(x, size, n * k, width) for x in per]
         token = _KERNEL_ROWS.set(k)
         try:
@@ -186,6 +187,6 @@ def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8, in_axes: tuple
                 out = jax.tree_util.tree_map(lambda y: y.reshape((n * k,) + y.shape[2:]), out)
         finally:
             _KERNEL_ROWS.reset(token)
-        return jax.tree_util.tree_map(lambda y: _from_rows(y, size, width), out)
+        return jax.tree_util.tree_map(lambda y: _from_rows(y, size), out)
 
     return batched
