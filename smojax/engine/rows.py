@@ -8,7 +8,7 @@ way in the remainder. Which settings landed in a remainder depended on the batch
 where XLA split a loop for its threads, and so on the chunk size and the device count.
 
 Laid out as ``(rows, width)`` with :data:`WIDTH` = 64 places per row, a multiple of every
-vector width of XLA's CPU code (and of its unrolled loops), every kernel loops over whole
+vector width of XLA's CPU code, every kernel loops over whole
 rows and leaves no remainder: every setting is computed by the vectorised body whatever the
 batch size, its place and the device count. The width is the same for every batch: with
 XLA's fusion emitters, which the component form's programs are compiled with
@@ -35,8 +35,11 @@ the tiles; :func:`tile_shape`): the component step writes ~300 buffers per step,
 settings they outgrow the caches (on one core, joint SMOBC ran at 1.82e6 setting-steps/s at
 B = 1024 and 1.51e6 at 8192; docs/performance.md, "Large batches in tiles"). A tile holds
 about :data:`TILE_ROWS` = 32 rows of float64 per thread that XLA splits its kernels over
-(:func:`in_rows`); a batch of up to 48 such rows is one pass. A row's bits do not depend on
-the number of rows beside it, so the tiles give the same bits as one pass.
+(:func:`in_rows`); a batch of up to 48 such rows is one pass. A tile's rows (and a one-pass
+batch's) are never a number whose arrays are a multiple of 4096 bytes (:func:`spread`: 8, 16,
+24, ... rows of float64 would put every operand of a kernel in one L1 cache set; such a batch
+runs one padded row more). A row's bits do not depend on the number of rows beside it, so the
+tiles and the padded rows give the same bits as one pass.
 
 Applies to the component form with ``codegen = "reproducible"`` on a CPU
 (:func:`applies`); the reference form's bits do not depend on places (its pairs sit in the
@@ -58,7 +61,7 @@ WIDTH = 64  # real places per row, every row of every batch (a multiple of every
 TILE_ROWS = 32  # rows per tile (2048 settings) that a large batch is run in, one tile after another
 _TILE_RANGE = (24, 40)  # the rows per tile allowed around TILE_ROWS, to pad as few rows as possible
 _ONE_TILE = 48  # up to this many rows (3072 settings), a batch is one tile
-_WAY_BYTES = 4096  # one way of an x86-64 L1 data cache (64 sets of 64-byte lines): arrays of a multiple of it collide
+_WAY_BYTES = 4096  # one way of a 32 KiB, 8-way L1 data cache (64 sets of 64-byte lines): arrays of a multiple collide
 _KERNEL_ROWS = contextvars.ContextVar("smojax_rows_per_kernel", default=None)
 
 
