@@ -28,6 +28,10 @@ Compared in one process:
   (``[2B]``: both robots in every kernel); ``[...,poly]``: with the vectorisable float64 ``sin``,
   ``cos`` and ``log`` of :mod:`smojax._elementary` that the component form runs, in place of
   XLA's float64 functions (library calls per element; in float32 the same functions);
+  ``[2Bv,...]``: the ``(2, B)`` arrays again, written as one robot's code ``vmap``-ped over a
+  named robot axis outside the batch, the other robot's values taken by ``lax.all_gather``
+  and a selection by lane (a form in which a component step could hold both robots in every
+  kernel; the same step: tests/test_benchmark_reference.py);
 * ``numpy``: the same hand-written step on NumPy arrays (single-threaded).
 
 Each row also reports its fraction of the ceiling: the fastest of the tuned rows. The tuned
@@ -128,7 +132,11 @@ def bench_engine(B, dtype, n, engine="reference", codegen="reproducible", shared
     return B * n / w, _hlo_stats(compile_run(cfg, batched=True, in_axes=in_axes).lower(bp).compile())
 
 
-def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=False, poly=False):
+def scalar_program(B, dtype, n, layout, tuned=False, codegen="xla", shared=False, poly=False):
+    """``(f, (S, P))``: the hand-written step's ``n``-step run in ``layout`` (``"B"``, ``"B2"``,
+    ``"2B"``; ``"2Bv"`` needs ``tuned``), compiled, and its arguments for ``B`` settings."""
+    if layout == "2Bv" and not tuned:
+        raise ValueError("scalar_program: layout '2Bv' carries the sines (tuned=True); got tuned=False")
     m = _jax_reference(pow_explog=tuned, poly=poly)
     p, _ = scenario("joint")
     P = [np.asarray(x, dtype) for x in ref.params_from(p)]
@@ -143,7 +151,7 @@ def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=Fal
     elif layout == "B2":
         P = tuple(jnp.broadcast_to(jnp.asarray(x)[None, :], (B, 2)) for x in P)
         S = tuple(jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 1) for i in range(6))
-    else:
+    else:  # "2B", "2Bv": the robot axis leading
         P = tuple(jnp.broadcast_to(jnp.asarray(x)[:, None], (2, B)) for x in P)
         S = tuple(jnp.stack([jnp.asarray(s[i]), jnp.asarray(s[i + 6])], 0) for i in range(6))
     def trig(a, b):
@@ -172,9 +180,35 @@ def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=Fal
             c0 = S
         return jax.lax.scan(body, c0, jnp.arange(n, dtype=dtype))[0]
 
-    f = jit_codegen(run, codegen)
-    w = _best(f, (S, P))
-    return B * n / w, _hlo_stats(f.lower(S, P).compile())
+    def run_lanes(S, P):
+        """``2Bv``: one robot's code, ``vmap``-ped over a named robot axis of 2 (outermost, so
+        leading in memory as in ``2B``), the other robot's values exchanged by ``all_gather``
+        and a selection by lane (under ``vmap``, ``lax.ppermute`` becomes a ``gather`` per
+        exchanged value, which XLA's CPU kernels ran at 0.90-0.96x)."""
+        def lane(S, P):
+            Pl = tuple(x[None] for x in P)  # indexed by robot 0: this lane's parameters
+
+            def swap(x):
+                both = jax.lax.all_gather(x, "robot")
+                return jnp.where(jax.lax.axis_index("robot") == 0, both[1], both[0])
+
+            def body(c, k):
+                (q1, q2, w1, w2, d1, d2), tr = c
+                new = m._semi_implicit(k * DT, DT, Pl, 0, q1, q2, w1, w2, swap(q1), swap(q2), swap(w1), swap(w2),
+                                       d1, d2, tr)
+                return (new, trig(new[0], new[1])), None
+
+            return jax.lax.scan(body, (S, trig(S[0], S[1])), jnp.arange(n, dtype=dtype))[0]
+
+        return jax.vmap(lane, axis_name="robot")(S, P)
+
+    return jit_codegen(run_lanes if layout == "2Bv" else run, codegen), (S, P)
+
+
+def bench_xla_scalar(B, dtype, n, layout, tuned=False, codegen="xla", shared=False, poly=False):
+    f, args = scalar_program(B, dtype, n, layout, tuned, codegen, shared, poly)
+    w = _best(f, args)
+    return B * n / w, _hlo_stats(f.lower(*args).compile())
 
 
 def bench_numpy(B, dtype, n):
@@ -217,6 +251,8 @@ def main():
                                                                               poly=True))
                 rows.append(("xla_scalar_tuned[B,poly]",) + bench_xla_scalar(B, dtype, args.steps, "B", tuned=True,
                                                                              poly=True))
+                rows.append(("xla_scalar_tuned[2Bv,poly]",) + bench_xla_scalar(B, dtype, args.steps, "2Bv", tuned=True,
+                                                                               poly=True))
             ceiling = max(r[1] for r in rows if r[0].startswith("xla_scalar_tuned"))  # the fastest tuned row
             rows.append(("xla_scalar_tuned[2B,shared]",) + bench_xla_scalar(B, dtype, args.steps, "2B", tuned=True,
                                                                              shared=True))
@@ -227,6 +263,8 @@ def main():
                     B, dtype, args.steps, "2B", tuned=True, shared=True, poly=True))
                 rows.append(("xla_scalar_tuned[B,shared,poly]",) + bench_xla_scalar(
                     B, dtype, args.steps, "B", tuned=True, shared=True, poly=True))
+                rows.append(("xla_scalar_tuned[2Bv,shared,poly]",) + bench_xla_scalar(
+                    B, dtype, args.steps, "2Bv", tuned=True, shared=True, poly=True))
             # rows with one parameter set for the batch against the fastest such hand-written row
             ceiling_shared = max(ceiling, max(r[1] for r in rows if "tuned" in r[0] and "shared" in r[0]))
             for impl, rate, stats in rows:

@@ -98,3 +98,47 @@ def test_carried_trig_variant_in_the_robot_stacked_layout_is_the_same_step():
         want = ref._semi_implicit(0.0, 1e-3, Pn, r, own[0], own[1], own[2], own[3], oth[0], oth[1], oth[2], oth[3],
                                   own[4], own[5])
         np.testing.assert_allclose(np.stack([g[r] for g in got]), np.stack(want), rtol=1e-13, atol=1e-15)
+
+
+def test_robot_lanes_by_vmap_and_all_gather_run_the_robot_stacked_step():
+    """``xla_scalar_tuned[2Bv]`` (one robot's code ``vmap``-ped over a named robot axis, the
+    other robot's values by ``all_gather``) runs the same steps as ``[2B]`` (explicit reversal)."""
+    import jax
+
+    for shared in (False, True):
+        runs = [ceiling.scalar_program(3, np.float64, 7, layout, tuned=True, shared=shared, poly=True)
+                for layout in ("2B", "2Bv")]
+        with jax.numpy_dtype_promotion("standard"):  # the hand-written step mixes Python floats and masks
+            (s_2b, tr_2b), (s_v, tr_v) = (jax.block_until_ready(f(*args)) for f, args in runs)
+        np.testing.assert_allclose(np.stack(s_v), np.stack(s_2b), rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(np.stack(tr_v), np.stack(tr_2b), rtol=1e-13, atol=1e-15)
+        assert not np.allclose(np.stack(s_2b)[:, 0], np.stack(s_2b)[:, 1])  # the robots differ: the exchange is tested
+
+
+def test_robot_lanes_need_the_carried_sines():
+    with pytest.raises(ValueError, match="'2Bv'.*tuned=True"):
+        ceiling.scalar_program(3, np.float64, 2, "2Bv")
+
+
+def test_the_readme_table_and_ratios_come_from_the_records():
+    """``benchmarks/table.py``: rates as ``1.2e6``, a dash where a row has no batch, and the
+    fastest smojax row's ratio to the references of the same dtype and batch."""
+    import table
+
+    rec = lambda impl, b, rate, dev=None, dtype="float64": dict(  # noqa: E731
+        impl=impl, batch=b, dtype=dtype, integrator="semi_implicit", setting_steps_per_s=rate,
+        **({} if dev is None else {"devices": dev}))
+    records = [rec("smojax", 1, 8.2e4, 1), rec("smojax", 64, 8.3e5, 1), rec("smojax", 64, 1.0e6, 2),
+               rec("smojax_components", 64, 1.4e6, 1), rec("smojax_components_shared", 64, 2.2e6, 1),
+               rec("numpy", 1, 3.0e3), rec("numpy", 64, 1.1e5), rec("numba", 64, 5.5e5),
+               rec("numpy", 64, 1.0e5, dtype="float32")]
+    lines = table.table(records).splitlines()
+    assert lines[0] == "| dtype, integrator | impl | B = 1 | B = 64 |"
+    assert "| f64, semi-implicit | default engine, 1 device | 8.2e4 | 8.3e5 |" in lines
+    assert "| f64, semi-implicit | default engine, 2 devices | - | 1.0e6 |" in lines
+    assert "| f64, semi-implicit | numba (parallel) | - | 5.5e5 |" in lines
+    assert not any("components, 2 devices" in x for x in lines)  # no such records: no row
+    out = table.ratios(records).splitlines()
+    assert out[1].startswith("f64 B = 64: fastest smojax_components_shared on 1 device(s) 2.2e+06, 20.00x numpy, 4.00x numba")
+    assert "every parameter repeated 12.73x numpy, 2.55x numba" in out[1]
+    assert not any(x.startswith("f32") for x in out)  # no smojax row in float32
