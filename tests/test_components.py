@@ -241,3 +241,37 @@ def test_paper_scenarios_match_reference(names, err):
         er, ec = (np.asarray(getattr(x, err)[m * k:m * (k + 1)]) for x in (r, c))
         spread = max(np.max(np.abs(er[1:] - er[0])), np.max(np.abs(ec[1:] - ec[0])))
         assert abs(ec[0] - er[0]) <= max(1e-6 * abs(er[0]), 2.0 * spread), (name, err, ec[0], er[0], spread)
+
+
+def test_a_step_without_its_bookkeeping_keeps_the_state_path():
+    """``make_step(..., without=...)`` (the bookkeeping benchmark's variants): for a setting that
+    does not fail, the state's path is the step's own, to rounding; without the metrics the
+    accumulator stays at its initial value, without the status the status stays ok even where
+    the step would flag a failure; an unknown name is refused with the allowed ones."""
+    p, cfg = smojax.scenario("joint", horizon=0.05, engine="components", plant_errors=False, saturation=False)
+    p = cast_tree(p, jnp.float64)
+    carry0 = comp.initial_carry(p, cfg, smojax.engine.metrics.init_c(jnp.float64))
+
+    def final(without, p=p, carry=carry0):
+        step = comp.make_step(p, cfg, without=without)
+        return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, jnp.arange(50, dtype=jnp.int32))[0]
+
+    full = final(())
+    for without in (("metrics",), ("status",)):
+        c = final(without)
+        for a, b in zip(jax.tree_util.tree_leaves(full[1]), jax.tree_util.tree_leaves(c[1])):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=TOL, atol=TOL)
+        acc = c[3]
+        if "metrics" in without:
+            for a, b in zip(jax.tree_util.tree_leaves(acc), jax.tree_util.tree_leaves(carry0[3])):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        else:  # the metrics accumulated as the full step's
+            for a, b in zip(jax.tree_util.tree_leaves(acc), jax.tree_util.tree_leaves(full[3])):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=TOL, atol=TOL)
+    # a setting that diverges at once (the band on |qd| below the initial speeds' next values)
+    tight = p._replace(bands=p.bands._replace(qd_max=jnp.asarray(1e-9)))
+    flagged = final((), tight, comp.initial_carry(tight, cfg, smojax.engine.metrics.init_c(jnp.float64)))
+    unflagged = final(("status",), tight, comp.initial_carry(tight, cfg, smojax.engine.metrics.init_c(jnp.float64)))
+    assert int(flagged[4]) == smojax.STATUS_DIVERGED and int(unflagged[4]) == smojax.STATUS_OK
+    with pytest.raises(ValueError, match=r"without=\('timing',\).*allowed.*'metrics', 'status'"):
+        comp.make_step(p, cfg, without="timing")

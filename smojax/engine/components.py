@@ -453,14 +453,30 @@ def _finite(tree) -> jax.Array:
     return ok
 
 
-def make_step(p: Params, cfg: SimConfig):
+_WITHOUT = ("metrics", "status")
+
+
+def make_step(p: Params, cfg: SimConfig, *, without: tuple[str, ...] = ()):
     """The scan body ``step(carry, i) -> (carry, (state, diag))`` of one setting, in component form.
 
     ``carry = (n, state, known, acc, status, t_fail, channel)``; failure handling as in
     :func:`smojax.engine.step.make_step`. ``i`` is the scan's step index (an unbatched int32
     array: ``lax.scan(step, carry, jnp.arange(N))``), whose only use is the always-true runtime
     predicate of the materialisation points.
+
+    ``without``: for measurements of what the step's bookkeeping costs (``python
+    benchmarks/step_costs.py --part bookkeeping``), not for runs: ``"metrics"`` leaves the
+    metric accumulator at its initial value; ``"status"`` drops the status test, the selections
+    that keep a failed setting's last state and the gate on the metrics (the status stays ok).
+    The state's path is the same for a setting that does not fail.
+
+    Raises:
+      ValueError: for a name in ``without`` outside ``("metrics", "status")``.
     """
+    without = (without,) if isinstance(without, str) else tuple(without)
+    for w in without:
+        if w not in _WITHOUT:
+            raise ValueError(f"make_step: got without={tuple(without)!r}; allowed: names from {_WITHOUT}")
     integ = cintegrators.INTEGRATORS[cfg.integrator]
     dt = cfg.dt
     adds = cfg.uses_observer
@@ -506,15 +522,19 @@ def make_step(p: Params, cfg: SimConfig):
             return (ok_before & ~fail_now, ok_before & (new_status != STATUS_NONFINITE),
                     jnp.where(ok_before, new_status, status), jnp.where(fail_now, t + dt, t_fail))
 
-        # Two materialisation points: XLA's kernels have one output each, so a single stage that
-        # returned the four flags would run the finiteness test of ~50 leaves four times.
-        new_status = _materialize(health, token)
-        keep, counted, status, t_fail = _materialize(functools.partial(flags, status, t_fail, new_status), token)
-        sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
+        if "status" in without:
+            sel = lambda a, b: a  # noqa: E731
+        else:
+            # Two materialisation points: XLA's kernels have one output each, so a single stage
+            # that returned the four flags would run the finiteness test of ~50 leaves four times.
+            new_status = _materialize(health, token)
+            keep, counted, status, t_fail = _materialize(functools.partial(flags, status, t_fail, new_status), token)
+            sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         x_out = jax.tree_util.tree_map(sel, x_new, x)
         kn_out = jax.tree_util.tree_map(sel, kn_new, kn)
-        acc_new = metrics_update(acc, diag, t, dt, p.bands, fields)
-        acc_out = jax.tree_util.tree_map(lambda a, b: jnp.where(counted, a, b), acc_new, acc)
+        acc_out = acc if "metrics" in without else metrics_update(acc, diag, t, dt, p.bands, fields)
+        if "status" not in without:  # a sample counts while the setting is ok
+            acc_out = jax.tree_util.tree_map(lambda a, b: jnp.where(counted, a, b), acc_out, acc)
         if cfg.channel:
             ch_new = chan.push(ch, n, diag.link, cfg.n_slots)
             ch = jax.tree_util.tree_map(sel, ch_new, ch)
