@@ -2,7 +2,7 @@
 
 Usage::
 
-    taskset -c 1 python benchmarks/bookkeeping.py [--batch B ...] [--dtype D ...] [--rounds R]
+    taskset -c 1 python benchmarks/bookkeeping.py [--batch B ...] [--dtype D ...] [--rounds R] [--cpu-kernels KIND]
 
 The ceiling of ``benchmarks/ceiling.py`` (``xla_scalar_tuned[2B,shared,poly]`` and
 ``[B,shared,poly]``) computes the mathematics of the step and nothing else: no metrics, no
@@ -24,6 +24,9 @@ and as a fraction of the ``[2B,shared,poly]`` ceiling of the same process:
   time outside the band, the total variations): an accumulator updated once per block instead
   of every step (a candidate design, measured; its metrics are not returned).
 
+``--cpu-kernels`` and ``--cpu-loops`` compile every program, the ceilings' too, with XLA's CPU
+kernels and loops as the CLI's options of those names do (``benchmarks/_kernels.py``).
+
 The fractions, not the absolute rates, are the result: run it on one core (``taskset``), and
 never beside another benchmark.
 """
@@ -39,13 +42,16 @@ import time
 
 import jax
 
+sys.path.insert(0, os.path.dirname(__file__))
+import _kernels  # noqa: E402
+
+KERNELS = _kernels.setup()  # --cpu-kernels and --cpu-loops, before any JAX computation
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax import lax  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(__file__))
 import ceiling  # noqa: E402
 
 from smojax import batch_axes, broadcast_params, scenario  # noqa: E402
@@ -182,13 +188,15 @@ def main():
     ap.add_argument("--batch", type=int, nargs="+", default=[64, 8192])
     ap.add_argument("--dtype", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
     ap.add_argument("--rounds", type=int, default=5)
+    _kernels.add_option(ap)
     args = ap.parse_args()
     if args.rounds < 1:
         ap.error(f"--rounds: got {args.rounds}; allowed: an integer >= 1")
     for b in args.batch:
         if b < 1:
             ap.error(f"--batch: got {b}; allowed: integers >= 1")
-    print(f"devices: {len(jax.devices())} x {jax.devices()[0].platform}, cores: {os.cpu_count()}")
+    print(f"devices: {len(jax.devices())} x {jax.devices()[0].platform}, cores: {os.cpu_count()}, "
+          f"CPU kernels: {KERNELS}, loops: {_kernels.loops()}")
     for dtype in args.dtype:
         for B in args.batch:
             res = measure(B, dtype, args.rounds)
