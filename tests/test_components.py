@@ -24,6 +24,7 @@ from smojax.physics.model import end_effector
 from smojax.engine import components as comp
 from smojax.engine import step as ref
 from smojax.engine.metrics import init as acc_init
+from smojax.engine.metrics import init_c as acc_init_c
 from smojax.engine.params import SimConfig
 
 TOL = 1e-12
@@ -250,7 +251,7 @@ def test_a_step_without_its_bookkeeping_keeps_the_state_path():
     the step would flag a failure; an unknown name is refused with the allowed ones."""
     p, cfg = smojax.scenario("joint", horizon=0.05, engine="components", plant_errors=False, saturation=False)
     p = cast_tree(p, jnp.float64)
-    carry0 = comp.initial_carry(p, cfg, smojax.engine.metrics.init_c(jnp.float64))
+    carry0 = comp.initial_carry(p, cfg, acc_init_c(jnp.float64))
 
     def final(without, p=p, carry=carry0):
         step = comp.make_step(p, cfg, without=without)
@@ -270,8 +271,8 @@ def test_a_step_without_its_bookkeeping_keeps_the_state_path():
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=TOL, atol=TOL)
     # a setting that diverges at once (the band on |qd| below the initial speeds' next values)
     tight = p._replace(bands=p.bands._replace(qd_max=jnp.asarray(1e-9)))
-    flagged = final((), tight, comp.initial_carry(tight, cfg, smojax.engine.metrics.init_c(jnp.float64)))
-    unflagged = final(("status",), tight, comp.initial_carry(tight, cfg, smojax.engine.metrics.init_c(jnp.float64)))
+    flagged = final((), tight, comp.initial_carry(tight, cfg, acc_init_c(jnp.float64)))
+    unflagged = final(("status",), tight, comp.initial_carry(tight, cfg, acc_init_c(jnp.float64)))
     assert int(flagged[4]) == smojax.STATUS_DIVERGED and int(unflagged[4]) == smojax.STATUS_OK
     with pytest.raises(ValueError, match=r"without=\('timing',\).*allowed.*'metrics', 'status'"):
         comp.make_step(p, cfg, without="timing")

@@ -465,7 +465,7 @@ def make_step(p: Params, cfg: SimConfig, *, without: tuple[str, ...] = ()):
     predicate of the materialisation points.
 
     ``without``: for measurements of what the step's bookkeeping costs (``python
-    benchmarks/step_costs.py --part bookkeeping``), not for runs: ``"metrics"`` leaves the
+    benchmarks/bookkeeping.py``), not for runs: ``"metrics"`` leaves the
     metric accumulator at its initial value; ``"status"`` drops the status test, the selections
     that keep a failed setting's last state and the gate on the metrics (the status stays ok).
     The state's path is the same for a setting that does not fail.
