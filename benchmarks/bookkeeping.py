@@ -171,7 +171,8 @@ def measure(B: int, dtype: str, rounds: int) -> dict:
         sim._cached.cache_clear()
     for lay in ("2B", "B"):
         f, args = ceiling.scalar_program(B, np.dtype(dtype), n, lay, tuned=True, shared=True, poly=True)
-        progs[f"ceiling [{lay},shared,poly]"] = (f, args, len(re.findall(r"= \S+ fusion\(", f.lower(*args).compile().as_text())))
+        c = f.lower(*args).compile()  # timed as compiled, like the engine's programs
+        progs[f"ceiling [{lay},shared,poly]"] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
     for f, args, _ in progs.values():
         jax.block_until_ready(f(*args))
     best = dict.fromkeys(progs, 0.0)
