@@ -32,8 +32,10 @@ def _phi(x, sig, lam):
     return val, der
 
 
-def _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig):
-    """One robot's explicit accelerations, inverse inertia and observer gains at ``t``.
+def _terms_full(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig):
+    """One robot's explicit accelerations, inverse inertia and observer gains at ``t``, then the
+    quantities the metrics read besides (:func:`_terms`' eleven values first; then the joint law's
+    torque ``tc1, tc2``, the mass matrix ``h11, h12, h22`` and the Coriolis matrix ``C11, C12, C21``).
 
     ``P`` is a tuple of per-robot parameter arrays indexed by ``r``. ``trig``: ``None``, or
     ``(cos q1, sin q1, cos q2, sin q2)`` computed elsewhere (then ``q1 + q2``'s by the
@@ -86,12 +88,22 @@ def _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig):
     v1 = tc1 + tn1 - (C11 * dl1 + C12 * dl2)
     v2 = tc2 + tn2 - C21 * dl1
     ad1, ad2 = (h22 * v1 - h12 * v2) / det, (h11 * v2 - h12 * v1) / det
-    return aq1, aq2, ad1, ad2, i11, i12, i22, G1, G2, x1, x2
+    return aq1, aq2, ad1, ad2, i11, i12, i22, G1, G2, x1, x2, tc1, tc2, h11, h12, h22, C11, C12, C21
+
+
+def _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig):
+    """What the integrators read of :func:`_terms_full`: ``(aq, ad, H_inv, G, x)`` in components."""
+    return _terms_full(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig)[:11]
 
 
 def _semi_implicit(t, dt, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig=None):
     """One robot's semi-implicit update (observer terms implicit with frozen gains)."""
-    aq1, aq2, ad1, ad2, i11, i12, i22, G1, G2, x1, x2 = _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig)
+    return _advance(dt, q1, q2, w1, w2, dl1, dl2, _terms(t, P, r, q1, q2, w1, w2, o1, o2, ow1, ow2, dl1, dl2, trig))
+
+
+def _advance(dt, q1, q2, w1, w2, dl1, dl2, terms):
+    """:func:`_semi_implicit` from the step's :func:`_terms` (computed once when the metrics read them too)."""
+    aq1, aq2, ad1, ad2, i11, i12, i22, G1, G2, x1, x2 = terms[:11]
     A11, A12 = 1.0 + dt * i11 * G1, dt * i12 * G2
     A21, A22 = dt * i12 * G1, 1.0 + dt * i22 * G2
     r1, r2 = x1 + dt * (aq1 - ad1), x2 + dt * (aq2 - ad2)
@@ -181,7 +193,7 @@ def numba_runner():
     except ImportError:
         return None
     g = dict(step.__globals__)
-    for name in ("_pow", "_phi", "_terms", "_semi_implicit", "_rate", "_pair_rate", "_axpy", "_rk4_step", "step"):
+    for name in ("_pow", "_phi", "_terms_full", "_terms", "_advance", "_semi_implicit", "_rate", "_pair_rate", "_axpy", "_rk4_step", "step"):
         fn = globals()[name]
         g[name] = numba.njit(type(fn)(fn.__code__, g, name, fn.__defaults__))
     stepj = g["step"]

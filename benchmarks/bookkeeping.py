@@ -22,7 +22,16 @@ and as a fraction of the ``[2B,shared,poly]`` ceiling of the same process:
   diagnostics the metrics read (20 per setting-step) for blocks of ``K`` steps that are then
   reduced over time (sums, maxima, the settling snapshot by a cumulative sum, the smoothed
   time outside the band, the total variations): an accumulator updated once per block instead
-  of every step (a candidate design, measured; its metrics are not returned).
+  of every step (a candidate design, measured; its metrics are not returned);
+* ``by hand``: the ceiling's ``[2B,shared,poly]`` step with the same bookkeeping written by
+  hand (``_reference_bookkeeping.py``: the kinematic observer's estimate, all 28 metrics, the
+  status test; its metrics and status are smojax's, a test holds them), the step and the
+  status code each computed into buffers of their own as the component step holds its
+  stages; ``by hand, ...``: with the metric update held too, with the status code not held,
+  with nothing held.
+
+The last column is each row's fraction of ``by hand``: how the engine compares with the same
+work written out under XLA, where the ceiling's fraction compares it with the step alone.
 
 ``--cpu-kernels`` and ``--cpu-loops`` compile every program, the ceilings' too, with XLA's CPU
 kernels and loops as the CLI's options of those names do (``benchmarks/_kernels.py``).
@@ -53,6 +62,7 @@ import numpy as np  # noqa: E402
 from jax import lax  # noqa: E402
 
 import ceiling  # noqa: E402
+import _reference_bookkeeping as handwritten  # noqa: E402
 
 from smojax import batch_axes, broadcast_params, scenario  # noqa: E402
 from smojax import compile as compile_run  # noqa: E402
@@ -64,6 +74,9 @@ from smojax.engine.metrics import finalize  # noqa: E402
 
 DT = 1e-3
 BLOCKS = (8, 16)
+HAND = "by hand"  # the ceiling's step with the bookkeeping written by hand (_reference_bookkeeping.py)
+HANDS = {HAND: ("step", "status"), "by hand, metrics held too": ("step", "status", "metrics"),
+         "by hand, status not held": ("step",), "by hand, nothing held": ()}
 
 
 def _err_block(a, cx, cy, k, t, dt, band, temp):
@@ -173,6 +186,10 @@ def measure(B: int, dtype: str, rounds: int) -> dict:
         f, args = ceiling.scalar_program(B, np.dtype(dtype), n, lay, tuned=True, shared=True, poly=True)
         c = f.lower(*args).compile()  # timed as compiled, like the engine's programs
         progs[f"ceiling [{lay},shared,poly]"] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
+    for name, hold in HANDS.items():
+        f, args = handwritten.program(B, np.dtype(dtype), n, poly=True, hold=hold)
+        c = f.lower(*args).compile()
+        progs[name] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
     for f, args, _ in progs.values():
         jax.block_until_ready(f(*args))
     best = dict.fromkeys(progs, 0.0)
@@ -201,10 +218,11 @@ def main():
     for dtype in args.dtype:
         for B in args.batch:
             res = measure(B, dtype, args.rounds)
-            top = res["ceiling [2B,shared,poly]"][0]
-            print(f"\n{dtype}, B = {B}: setting-steps/s, fraction of the [2B,shared,poly] ceiling, fusions in the program")
+            top, hand = res["ceiling [2B,shared,poly]"][0], res[HAND][0]
+            print(f"\n{dtype}, B = {B}: setting-steps/s, fraction of the [2B,shared,poly] ceiling, fusions in the "
+                  "program, fraction of 'by hand' (the same work written out)")
             for k, (v, nf) in res.items():
-                print(f"  {k:30s} {v:9.3g}  {v / top:5.2f}  {nf:4d}", flush=True)
+                print(f"  {k:30s} {v:9.3g}  {v / top:5.2f}  {nf:4d}  {v / hand:5.2f}", flush=True)
 
 
 if __name__ == "__main__":

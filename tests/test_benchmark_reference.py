@@ -142,3 +142,70 @@ def test_the_readme_table_and_ratios_come_from_the_records():
     assert out[1].startswith("f64 B = 64: fastest smojax_components_shared on 1 device(s) 2.2e+06, 20.00x numpy, 4.00x numba")
     assert "every parameter repeated 12.73x numpy, 2.55x numba" in out[1]
     assert not any(x.startswith("f32") for x in out)  # no smojax row in float32
+
+
+def _settings_for_the_bookkeeping(B=3):
+    """Three settings of the joint workload: far from synchronised, close to it (settles within
+    the run), and one starting at 250 rad/s (diverged at the first step)."""
+    rng = np.random.default_rng(0)
+    p, _ = scenario("joint")
+    s = [np.asarray(x) for x in ref.initial_state(p, B)]
+    q1, q2, w1, w2 = (np.stack([s[i], s[i + 6]], 0) for i in range(4))
+    q1, q2 = q1 + rng.normal(0, 0.05, q1.shape), q2 + rng.normal(0, 0.05, q2.shape)
+    w1, w2 = w1 + rng.normal(0, 0.1, w1.shape), w2 + rng.normal(0, 0.1, w2.shape)
+    q1[1, 1], q2[1, 1], w1[:, 1], w2[:, 1] = q1[0, 1] + 2e-3, q2[0, 1] - 1e-3, 0.0, 0.0
+    w1[0, 2] = 250.0
+    return q1, q2, w1, w2
+
+
+def test_the_bookkeeping_written_by_hand_is_smojax_s():
+    """``benchmarks/bookkeeping.py``'s ``by hand`` rows time the ceiling's step with smojax's
+    metrics and status test written out; they must be the same metrics and status, or the rows
+    compare different work. 300 steps, observer metrics from t = 0.05 s: the second setting
+    settles, the third diverges at once."""
+    import jax
+    import jax.numpy as jnp
+
+    import _reference_bookkeeping as hand
+
+    from smojax import batch_axes, broadcast_params, simulate_batch
+    from smojax.engine.axes import take_shared
+
+    B, n, t_obs = 3, 300, 0.05
+    q1, q2, w1, w2 = _settings_for_the_bookkeeping(B)
+    with jax.numpy_dtype_promotion("standard"):  # the hand-written step multiplies by booleans
+        f, (S, P, K, bands) = hand.program(B, np.float64, n)
+        S = tuple(jnp.asarray(x) for x in (q1, q2, w1, w2, w1, w2))
+        st, xh, acc, e0, status, t_fail = f(S, P, K, bands._replace(t_obs=jnp.asarray(t_obs)))
+        got = hand.metrics(acc, e0)
+        for hold in ((), ("step", "status", "metrics")):  # what is held changes no arithmetic
+            g, args = hand.program(B, np.float64, n, hold=hold)
+            other = g(S, *args[1:3], bands._replace(t_obs=jnp.asarray(t_obs)))
+            np.testing.assert_allclose(np.stack(other[0]), np.stack(st), rtol=0, atol=1e-12)
+    p, cfg = scenario("joint", horizon=n * 1e-3, dt=1e-3, integrator="semi_implicit", plant_errors=False,
+                      saturation=False, engine="components")
+    p = p._replace(bands=p.bands._replace(t_obs=jnp.asarray(t_obs)))
+    pair = lambda a, b: np.stack([np.stack([a[0], b[0]], -1), np.stack([a[1], b[1]], -1)], 1)  # noqa: E731
+    bp = broadcast_params(p, B)
+    bp = bp._replace(init=bp.init._replace(q0=jnp.asarray(pair(q1, q2)), qd0=jnp.asarray(pair(w1, w2))))
+    in_axes = batch_axes(p, ("init.q0", "init.qd0"))
+    want = simulate_batch(take_shared(bp, in_axes), cfg, in_axes=in_axes)
+    np.testing.assert_array_equal(np.asarray(status), np.asarray(want.status))
+    assert list(np.asarray(status)) == [0, 0, 2]
+    np.testing.assert_array_equal(np.asarray(t_fail), np.asarray(want.t_fail))
+    np.testing.assert_allclose(np.stack([np.asarray(st[0]).T, np.asarray(st[1]).T], -1), np.asarray(want.final.q),
+                               rtol=0, atol=1e-10)
+    for k in got._fields:
+        a, b = np.asarray(getattr(got, k)), np.asarray(getattr(want.metrics, k))
+        np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b), err_msg=k)
+        if k.startswith("t_settle"):  # to the time step
+            np.testing.assert_array_equal(a, b, err_msg=k)
+        np.testing.assert_allclose(a[np.isfinite(b)], b[np.isfinite(b)], rtol=1e-6, atol=1e-12, err_msg=k)
+    assert np.isfinite(np.asarray(want.metrics.t_settle_s)[1]) and np.asarray(want.metrics.obs_err_max_Nm)[0] > 0
+
+
+def test_the_bookkeeping_by_hand_names_its_stages():
+    import _reference_bookkeeping as hand
+
+    with pytest.raises(ValueError, match="hold=.*'metric'.*allowed.*'step', 'status', 'metrics'"):
+        hand.program(2, np.float64, 4, hold=("metric",))

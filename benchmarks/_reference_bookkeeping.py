@@ -1,0 +1,218 @@
+"""smojax's status test and metric accumulator, written by hand beside the hand-written step.
+
+The ceiling of ``ceiling.py`` (``xla_scalar_tuned[2B,shared,poly]``: both robots on a leading
+axis of every ``(2, B)`` array, one parameter set for the batch, the joint angles' sines
+carried, the vectorisable sines and logarithm) computes the step's mathematics and nothing
+else. :func:`program` adds, in the same layout and by hand, the work the component step does
+besides: the kinematic observer's estimate ``xhat`` (integrated with the nominal Jacobian, as
+the joint workload's engine carries it), the diagnostics the metrics read (torque, dynamics
+observer error, joint and task errors, kinematic observer error), the accumulator of all 28
+metrics of :mod:`smojax.engine.metrics` (40 values per setting, updated every step), and the
+status test (finiteness of the new state and of the read diagnostics, the bound on ``|qd|``,
+a failed setting's last state kept, the accumulator gated). It is what XLA can do on the
+step and its bookkeeping together, written the way a hand-coder would (the band's initial
+error computed once before the loop, the diagnostics from the step's own intermediate values):
+``benchmarks/bookkeeping.py`` reports the engine against it, and
+``tests/test_benchmark_reference.py`` holds its metrics and status to the engine's.
+
+Workload: Section 4.1's closed loop (joint-space passive SMOBC, semi-implicit), as
+``_reference.py`` computes it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+import _reference as ref
+import ceiling
+
+from smojax import scenario
+from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
+from smojax.engine import metrics as M
+
+def kinematics(p) -> tuple:
+    """``(l1, l2, nominal l1, nominal l2, base x, base y)`` per robot, each ``(2,)`` [m]."""
+    r, u = p.robot, p.unc
+    f = lambda x: np.asarray(x, dtype=float)  # noqa: E731
+    base = f(r.base)
+    return (f(r.l1), f(r.l2), f(r.l1) * (1.0 + f(u.rel_l1)), f(r.l2) * (1.0 + f(u.rel_l2)), base[:, 0], base[:, 1])
+
+
+def _ee(K, tr):
+    """End-effector position and the link sines in the ``(2, B)`` layout."""
+    l1, l2, _, _, bx, by = K
+    c1, s1, c2, s2 = tr
+    c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
+    return bx + (l1 * c1 + l2 * c12), by + (l1 * s1 + l2 * s12), c1, s1, c12, s12
+
+
+def _err_update(a, cx, cy, na, t, dt, band, temp):
+    """One error signal's 12 running values (:func:`smojax.engine.metrics._err_update`; ``e0`` is
+    outside the loop) after the sample with components ``cx, cy``."""
+    total, cpx, cpy, iae, itae, peak, last_out, tot_out, cxo, cyo, _, t_out = a
+    err = jnp.sqrt(cx * cx + cy * cy + jnp.finfo(cx.dtype).tiny)
+    total, cpx, cpy = total + err, cpx + jnp.abs(cx), cpy + jnp.abs(cy)
+    out = err > band
+    return (total, cpx, cpy, iae + err * dt, itae + t * err * dt, jnp.maximum(peak, err),
+            jnp.where(out, na + 1, last_out), jnp.where(out, total, tot_out), jnp.where(out, cpx, cxo),
+            jnp.where(out, cpy, cyo), err, t_out + dt * jax.nn.sigmoid((err - band) / temp))
+
+
+def _errors(q1, q2, X1, X2):
+    """Per setting ``(B,)``: the joint error's and the task error's components (the latter in mm)."""
+    return (q1[1] - q1[0], q2[1] - q2[0]), ((X1[1] - X1[0]) * 1e3, (X2[1] - X2[0]) * 1e3)
+
+
+HOLDS = ("step", "status", "metrics")
+
+
+def _held(fn, token, hold: bool):
+    """``fn()``, in buffers of its own when ``hold``: computed inside a conditional on ``token``
+    (always true, unknown to the compiler), so that XLA does not fuse it into each consumer and
+    compute it there again (as smojax's component step holds its stages: without the status
+    test's conditional, its 24 finiteness tests are fused into every selection of the carry,
+    606 ``is-finite`` in the program at B = 64 against 18)."""
+    if not hold:
+        return fn()
+    shapes = jax.eval_shape(fn)
+    return lax.cond(token, fn, lambda: jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes))
+
+
+def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("step", "status")):
+    """``(f, args)``: ``n`` steps of ``B`` settings with the bookkeeping, compiled by ``jax.jit``.
+
+    ``args = (S, P, K, bands)``: the state ``(q1, q2, w1, w2, d1, d2)`` as ``(2, B)`` arrays
+    (replace them to vary the settings), the step's and the kinematics' parameters (``(2, 1)``
+    each) and the metric settings (:class:`smojax.engine.metrics.Bands`, scalars). ``f(*args)``
+    returns ``(state, xhat, acc, e0, status, t_fail)``: :func:`metrics` turns them into
+    smojax's metrics.
+
+    ``hold``: the stages computed into buffers of their own (:func:`_held`): ``"step"`` (the
+    new state and the diagnostics), ``"status"`` (the status code), ``"metrics"`` (the
+    accumulator's update). The same arithmetic in every case; only what XLA fuses differs.
+    """
+    for h in hold:
+        if h not in HOLDS:
+            raise ValueError(f"program: got hold={hold!r}; allowed: names from {HOLDS}")
+    m = ceiling._jax_reference(pow_explog=True, poly=poly)
+    xp = m.np
+    p, _ = scenario("joint")
+    dt = ceiling.DT
+    P = tuple(jnp.asarray(np.asarray(x, dtype))[:, None] for x in ref.params_from(p))
+    K = tuple(jnp.asarray(np.asarray(x, dtype))[:, None] for x in kinematics(p))
+    bands = M.Bands(*(jnp.asarray(np.asarray(x, dtype)) for x in p.bands))
+    s = [jnp.asarray(x) for x in ref.initial_state(p, B, dtype)]
+    S = tuple(jnp.stack([s[i], s[i + 6]], 0) for i in range(6))
+    o = lambda x: x[::-1]  # noqa: E731  (the other robot's values)
+
+    def trig(a, b):
+        (sa, ca), (sb, cb) = xp.sincos(a), xp.sincos(b)
+        return ca, sa, cb, sb
+
+    def run(S, P, K, bands):
+        tiny = jnp.finfo(S[0].dtype).tiny
+        tr0 = trig(S[0], S[1])
+        X1, X2 = _ee(K, tr0)[:2]
+        (ex, ey), (px, py) = _errors(S[0], S[1], X1, X2)
+        e0 = (jnp.sqrt(px * px + py * py + tiny), jnp.sqrt(ex * ex + ey * ey + tiny))  # task, joint
+        band_task, band_joint = (jnp.maximum(b, bands.rel * e) for b, e in zip((bands.task_abs_mm, bands.joint_abs_rad), e0))
+        zero = jnp.zeros((B,), S[0].dtype)
+        err0 = (zero,) * 6 + (jnp.zeros((B,), jnp.int32),) + (zero,) * 5
+        acc0 = (jnp.zeros((B,), jnp.int32), err0, err0, (zero,) * 9, (jnp.zeros_like(S[0]),) * 2)
+
+        def body(c, k):
+            (st, xh, tr), acc, status, t_fail = c
+            q1, q2, w1, w2, d1, d2 = st
+            t = k.astype(q1.dtype) * dt
+            token = k >= 0  # true at run time, unknown to the compiler
+
+            def stage():
+                T = m._terms_full(t, P, slice(None), q1, q2, w1, w2, o(q1), o(q2), o(w1), o(w2), d1, d2, tr)
+                new = m._advance(dt, q1, q2, w1, w2, d1, d2, T)
+                aq1, aq2, _, _, i11, i12, i22, G1, G2, x1, x2, tc1, tc2, h11, h12, h22, C11, C12, C21 = T
+                # the diagnostics of the step's start: Theta_r = -C chi - G chi, tau = tau_c + Theta_r,
+                # Theta = tau - H qdd - C qd with the explicit qdd, the observer error Theta_r - Theta
+                r1, r2 = -(C11 * x1 + C12 * x2) - G1 * x1, -(C21 * x1) - G2 * x2
+                u1, u2 = tc1 + r1, tc2 + r2
+                a1, a2 = aq1 - (i11 * G1 * x1 + i12 * G2 * x2), aq2 - (i12 * G1 * x1 + i22 * G2 * x2)
+                te1 = r1 - (u1 - (h11 * a1 + h12 * a2) - (C11 * w1 + C12 * w2))
+                te2 = r2 - (u2 - (h12 * a1 + h22 * a2) - C21 * w1)
+                _, _, c1, s1, c12, s12 = _ee(K, tr)
+                nl1, nl2 = K[2], K[3]
+                xh_new = (xh[0] + dt * ((-nl1 * s1 - nl2 * s12) * w1 - nl2 * s12 * w2),
+                          xh[1] + dt * ((nl1 * c1 + nl2 * c12) * w1 + nl2 * c12 * w2))
+                return new, xh_new, trig(new[0], new[1]), (u1, u2, te1, te2)
+
+            new, xh_new, tr_new, (u1, u2, te1, te2) = _held(stage, token, "step" in hold)
+
+            def health():
+                """The new state's status code."""
+                fin = None
+                for v in new + xh_new + (u1, u2, te1, te2):
+                    f = jnp.isfinite(v)
+                    fin = f if fin is None else fin & f
+                bnd = (jnp.abs(new[2]) <= bands.qd_max) & (jnp.abs(new[3]) <= bands.qd_max)
+                return jnp.where(~(fin[0] & fin[1]), STATUS_NONFINITE,
+                                 jnp.where(~(bnd[0] & bnd[1]), STATUS_DIVERGED, STATUS_OK)).astype(jnp.int32)
+
+            code = _held(health, token, "status" in hold)
+            X1, X2 = _ee(K, tr)[:2]
+            ok_before = status == STATUS_OK
+            fail_now = ok_before & (code != STATUS_OK)
+            keep, counted = ok_before & ~fail_now, ok_before & (code != STATUS_NONFINITE)
+            status = jnp.where(ok_before, code, status)
+            t_fail = jnp.where(fail_now, t + dt, t_fail)
+            sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
+            carry = jax.tree_util.tree_map(sel, (new, xh_new, tr_new), (st, xh, tr))
+            # the metrics of the sample
+            def fold():
+                na, task, joint, rest, (p1, p2) = acc
+                (ex, ey), (px, py) = _errors(q1, q2, X1, X2)
+                task = _err_update(task, px, py, na, t, dt, band_task, bands.smooth_mm)
+                joint = _err_update(joint, ex, ey, na, t, dt, band_joint, bands.smooth_rad)
+                late = t >= bands.t_obs
+                obs = jnp.maximum(jnp.sqrt(te1[0] ** 2 + te2[0] ** 2), jnp.sqrt(te1[1] ** 2 + te2[1] ** 2))
+                kt1, kt2 = xh[0] - X1, xh[1] - X2
+                kin = jnp.maximum(jnp.sqrt(kt1[0] ** 2 + kt2[0] ** 2), jnp.sqrt(kt1[1] ** 2 + kt2[1] ** 2)) * 1e3
+                du1, du2 = u1 - p1, u2 - p2
+                s4 = lambda f: (f(du1[0]) + f(du2[0])) + (f(du1[1]) + f(du2[1]))  # noqa: E731  (smojax's order)
+                first = na > 0
+                obs_sum, obs_n, obs_max, kin_sum, kin_max, effort, tv, tv_s, peak = rest
+                lz = lambda v: jnp.where(late, v, 0.0)  # noqa: E731
+                rest = (obs_sum + lz(obs), obs_n + lz(1.0), jnp.maximum(obs_max, lz(obs)), kin_sum + lz(kin),
+                        jnp.maximum(kin_max, lz(kin)), effort + ((u1[0] ** 2 + u2[0] ** 2) + (u1[1] ** 2 + u2[1] ** 2)) * dt,
+                        tv + jnp.where(first, s4(jnp.abs), 0.0),
+                        tv_s + jnp.where(first, s4(lambda v: jnp.sqrt(v * v + bands.tv_eps ** 2) - bands.tv_eps), 0.0),
+                        jnp.maximum(peak, jnp.maximum(jnp.maximum(jnp.abs(u1[0]), jnp.abs(u2[0])),
+                                                      jnp.maximum(jnp.abs(u1[1]), jnp.abs(u2[1])))))
+                new_acc = (na + 1, task, joint, rest, (u1, u2))
+                return new_acc
+
+            new_acc = _held(fold, token, "metrics" in hold)
+            acc = jax.tree_util.tree_map(lambda a, b: jnp.where(counted, a, b), new_acc, acc)
+            return (carry, acc, status, t_fail), None
+
+        X1, X2 = _ee(K, tr0)[:2]
+        c0 = ((S, (X1, X2), tr0), acc0, jnp.full((B,), STATUS_OK, jnp.int32), jnp.full((B,), jnp.inf, S[0].dtype))
+        (st, acc, status, t_fail), _ = lax.scan(body, c0, jnp.arange(n, dtype=jnp.int32))
+        return st[0], st[1], acc, e0, status, t_fail
+
+    return jax.jit(run), (S, P, K, bands)
+
+
+def metrics(acc, e0, dt: float = ceiling.DT) -> M.Metrics:
+    """smojax's :class:`~smojax.engine.metrics.Metrics` of each setting ``(B,)`` from :func:`program`'s
+    accumulator (:func:`smojax.engine.metrics.finalize` of the same fields)."""
+    na, task, joint, rest, (p1, p2) = acc
+
+    def err(a, e):
+        total, cpx, cpy, iae, itae, peak, last_out, tot_out, cxo, cyo, final, t_out = a
+        return M.ErrAcc(e, total, jnp.stack([cpx, cpy], -1), iae, itae, peak, last_out, tot_out,
+                        jnp.stack([cxo, cyo], -1), final, t_out)
+
+    tau_prev = jnp.stack([jnp.stack([p1[0], p2[0]], -1), jnp.stack([p1[1], p2[1]], -1)], -2)  # (B, robot, joint)
+    a = M.Acc(na, err(task, e0[0]), err(joint, e0[1]), *rest, tau_prev)
+    return jax.vmap(lambda x: M.finalize(x, dt, "joint"))(a)
