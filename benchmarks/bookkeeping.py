@@ -2,7 +2,7 @@
 
 Usage::
 
-    taskset -c 1 python benchmarks/bookkeeping.py [--batch B ...] [--dtype D ...] [--rounds R] [--cpu-kernels KIND]
+    taskset -c 1 python benchmarks/bookkeeping.py [--batch B ...] [--dtype D ...] [--rounds R] [--unheld] [--cpu-kernels KIND]
 
 The ceiling of ``benchmarks/ceiling.py`` (``xla_scalar_tuned[2B,shared,poly]`` and
 ``[B,shared,poly]``) computes the mathematics of the step and nothing else: no metrics, no
@@ -27,8 +27,9 @@ and as a fraction of the ``[2B,shared,poly]`` ceiling of the same process:
   hand (``_reference_bookkeeping.py``: the kinematic observer's estimate, all 28 metrics, the
   status test; its metrics and status are smojax's, a test holds them), the step and the
   status code each computed into buffers of their own as the component step holds its
-  stages; ``by hand, ...``: with the metric update held too, with the status code not held,
-  with nothing held.
+  stages; ``by hand, metrics held too``: with the metric update in a conditional too; with
+  ``--unheld`` also ``by hand, status not held`` and ``by hand, nothing held`` (what XLA makes
+  of the same code without the conditionals: slow, ~5 minutes for five rounds at B = 8192).
 
 The last column is each row's fraction of ``by hand``: how the engine compares with the same
 work written out under XLA, where the ceiling's fraction compares it with the step alone.
@@ -75,8 +76,8 @@ from smojax.engine.metrics import finalize  # noqa: E402
 DT = 1e-3
 BLOCKS = (8, 16)
 HAND = "by hand"  # the ceiling's step with the bookkeeping written by hand (_reference_bookkeeping.py)
-HANDS = {HAND: ("step", "status"), "by hand, metrics held too": ("step", "status", "metrics"),
-         "by hand, status not held": ("step",), "by hand, nothing held": ()}
+HANDS = {HAND: ("step", "status"), "by hand, metrics held too": ("step", "status", "metrics")}
+UNHELD = {"by hand, status not held": ("step",), "by hand, nothing held": ()}  # --unheld (slow: ~5 min at B = 8192)
 
 
 def _err_block(a, cx, cy, k, t, dt, band, temp):
@@ -164,7 +165,7 @@ def _variants():
     return out
 
 
-def measure(B: int, dtype: str, rounds: int) -> dict:
+def measure(B: int, dtype: str, rounds: int, hands: dict = HANDS) -> dict:
     """Setting-steps per second of each variant and of the two ceilings, best of ``rounds``."""
     n = 64 * max(1, round(min(3000, max(200, 2e6 // B)) / 64))  # a multiple of every block
     p, cfg = scenario("joint", horizon=n * DT, dt=DT, integrator="semi_implicit", dtype=dtype,
@@ -186,7 +187,7 @@ def measure(B: int, dtype: str, rounds: int) -> dict:
         f, args = ceiling.scalar_program(B, np.dtype(dtype), n, lay, tuned=True, shared=True, poly=True)
         c = f.lower(*args).compile()  # timed as compiled, like the engine's programs
         progs[f"ceiling [{lay},shared,poly]"] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
-    for name, hold in HANDS.items():
+    for name, hold in hands.items():
         f, args = handwritten.program(B, np.dtype(dtype), n, poly=True, hold=hold)
         c = f.lower(*args).compile()
         progs[name] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
@@ -206,6 +207,8 @@ def main():
     ap.add_argument("--batch", type=int, nargs="+", default=[64, 8192])
     ap.add_argument("--dtype", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--unheld", action="store_true",
+                    help="also the bookkeeping by hand with the status code, or nothing, held (slow)")
     _kernels.add_option(ap)
     args = ap.parse_args()
     if args.rounds < 1:
@@ -217,7 +220,7 @@ def main():
           f"CPU kernels: {KERNELS}, loops: {_kernels.loops()}")
     for dtype in args.dtype:
         for B in args.batch:
-            res = measure(B, dtype, args.rounds)
+            res = measure(B, dtype, args.rounds, {**HANDS, **UNHELD} if args.unheld else HANDS)
             top, hand = res["ceiling [2B,shared,poly]"][0], res[HAND][0]
             print(f"\n{dtype}, B = {B}: setting-steps/s, fraction of the [2B,shared,poly] ceiling, fusions in the "
                   "program, fraction of 'by hand' (the same work written out)")
