@@ -27,7 +27,9 @@ and as a fraction of the ``[2B,shared,poly]`` ceiling of the same process:
   hand (``_reference_bookkeeping.py``: the kinematic observer's estimate, all 28 metrics, the
   status test; its metrics and status are smojax's, a test holds them), the step and the
   status code each computed into buffers of their own as the component step holds its
-  stages; ``by hand, metrics held too``: with the metric update in a conditional too; with
+  stages; ``by hand, metrics held too``: with the metric update in a conditional too;
+  ``by hand, one array per robot``: in the component step's layout (the ``[B,shared,poly]``
+  ceiling's), each robot's values in arrays of their own; with
   ``--unheld`` also ``by hand, status not held`` and ``by hand, nothing held`` (what XLA makes
   of the same code without the conditionals: slow, ~5 minutes for five rounds at B = 8192).
 
@@ -76,8 +78,10 @@ from smojax.engine.metrics import finalize  # noqa: E402
 DT = 1e-3
 BLOCKS = (8, 16)
 HAND = "by hand"  # the ceiling's step with the bookkeeping written by hand (_reference_bookkeeping.py)
-HANDS = {HAND: ("step", "status"), "by hand, metrics held too": ("step", "status", "metrics")}
-UNHELD = {"by hand, status not held": ("step",), "by hand, nothing held": ()}  # --unheld (slow: ~5 min at B = 8192)
+HELD = ("step", "status")
+HANDS = {HAND: (HELD, "2B"), "by hand, metrics held too": (HELD + ("metrics",), "2B"),
+         "by hand, one array per robot": (HELD, "B")}  # name -> (hold, layout)
+UNHELD = {"by hand, status not held": (("step",), "2B"), "by hand, nothing held": ((), "2B")}  # --unheld (slow)
 
 
 def _err_block(a, cx, cy, k, t, dt, band, temp):
@@ -187,8 +191,8 @@ def measure(B: int, dtype: str, rounds: int, hands: dict = HANDS) -> dict:
         f, args = ceiling.scalar_program(B, np.dtype(dtype), n, lay, tuned=True, shared=True, poly=True)
         c = f.lower(*args).compile()  # timed as compiled, like the engine's programs
         progs[f"ceiling [{lay},shared,poly]"] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
-    for name, hold in hands.items():
-        f, args = handwritten.program(B, np.dtype(dtype), n, poly=True, hold=hold)
+    for name, (hold, layout) in hands.items():
+        f, args = handwritten.program(B, np.dtype(dtype), n, poly=True, hold=hold, layout=layout)
         c = f.lower(*args).compile()
         progs[name] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
     for f, args, _ in progs.values():
