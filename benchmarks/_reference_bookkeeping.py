@@ -107,9 +107,8 @@ def _held(fn, token, hold: bool):
 def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("step", "status"), layout: str = "2B"):
     """``(f, args)``: ``n`` steps of ``B`` settings with the bookkeeping, compiled by ``jax.jit``.
 
-    ``args = (S, P, K, bands)``: the state ``(q1, q2, w1, w2, d1, d2)`` as ``(2, B)`` arrays (pairs in
-    the ``"B"`` layout)
-    (replace them to vary the settings), the step's and the kinematics' parameters (``(2, 1)``
+    ``args = (S, P, K, bands)``: the state ``(q1, q2, w1, w2, d1, d2)`` as ``(2, B)`` arrays, or
+    pairs in the ``"B"`` layout (replace them to vary the settings), the step's and the kinematics' parameters (``(2, 1)``
     each) and the metric settings (:class:`smojax.engine.metrics.Bands`, scalars). ``f(*args)``
     returns ``(state, xhat, acc, e0, status, t_fail)``: :func:`metrics` turns them into
     smojax's metrics.

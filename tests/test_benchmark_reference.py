@@ -182,6 +182,12 @@ def test_the_bookkeeping_written_by_hand_is_smojax_s():
             g, args = hand.program(B, np.float64, n, hold=hold)
             other = g(S, *args[1:3], bands._replace(t_obs=jnp.asarray(t_obs)))
             np.testing.assert_allclose(np.stack(other[0]), np.stack(st), rtol=0, atol=1e-12)
+        g, args = hand.program(B, np.float64, n, layout="B")  # one array per robot: the same run
+        lay = g(tuple((x[0], x[1]) for x in S), *args[1:3], bands._replace(t_obs=jnp.asarray(t_obs)))
+        np.testing.assert_allclose(np.stack([np.stack(x) for x in lay[0]]), np.stack(st), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(np.asarray(lay[4]), np.asarray(status))
+        for a, b in zip(hand.metrics(lay[2], lay[3]), got):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-12)
     p, cfg = scenario("joint", horizon=n * 1e-3, dt=1e-3, integrator="semi_implicit", plant_errors=False,
                       saturation=False, engine="components")
     p = p._replace(bands=p.bands._replace(t_obs=jnp.asarray(t_obs)))
@@ -204,8 +210,10 @@ def test_the_bookkeeping_written_by_hand_is_smojax_s():
     assert np.isfinite(np.asarray(want.metrics.t_settle_s)[1]) and np.asarray(want.metrics.obs_err_max_Nm)[0] > 0
 
 
-def test_the_bookkeeping_by_hand_names_its_stages():
+def test_the_bookkeeping_by_hand_names_its_stages_and_layouts():
     import _reference_bookkeeping as hand
 
     with pytest.raises(ValueError, match="hold=.*'metric'.*allowed.*'step', 'status', 'metrics'"):
         hand.program(2, np.float64, 4, hold=("metric",))
+    with pytest.raises(ValueError, match="layout='B2'.*allowed.*'2B', 'B'"):
+        hand.program(2, np.float64, 4, layout="B2")
