@@ -4,16 +4,21 @@ The ceiling of ``ceiling.py`` (``xla_scalar_tuned[2B,shared,poly]``: both robots
 axis of every ``(2, B)`` array, one parameter set for the batch, the joint angles' sines
 carried, the vectorisable sines and logarithm) computes the step's mathematics and nothing
 else. :func:`program` adds, in the same layout and by hand, the work the component step does
-besides: the kinematic observer's estimate ``xhat`` (integrated with the nominal Jacobian, as
-the joint workload's engine carries it), the diagnostics the metrics read (torque, dynamics
-observer error, joint and task errors, kinematic observer error), the accumulator of all 28
-metrics of :mod:`smojax.engine.metrics` (40 values per setting, updated every step), and the
-status test (finiteness of the new state and of the read diagnostics, the bound on ``|qd|``,
-a failed setting's last state kept, the accumulator gated). It is what XLA can do on the
-step and its bookkeeping together, written the way a hand-coder would (the band's initial
-error computed once before the loop, the diagnostics from the step's own intermediate values),
-and the same in the component step's layout (``layout="B"``: one array per robot, the
-``[B,shared,poly]`` ceiling's):
+besides:
+
+* the kinematic observer's estimate ``xhat`` (integrated with the nominal Jacobian, as the
+  joint workload's engine carries it);
+* the diagnostics the metrics read (torque, dynamics observer error, joint and task errors,
+  kinematic observer error);
+* the accumulator of all 28 metrics of :mod:`smojax.engine.metrics` (38 values per setting
+  updated every step, and the two initial errors);
+* the status test (finiteness of the new state and of the read diagnostics, the bound on
+  ``|qd|``, a failed setting's last state kept, the accumulator gated).
+
+It measures what XLA makes of the step and its bookkeeping together, written the way a
+hand-coder would (the band's initial error computed once before the loop, the diagnostics from
+the step's own intermediate values); not a bound. ``layout="B"`` runs the same program in the
+component step's layout (one array per robot, the ``[B,shared,poly]`` ceiling's).
 ``benchmarks/bookkeeping.py`` reports the engine against it, and
 ``tests/test_benchmark_reference.py`` holds its metrics and status to the engine's.
 
@@ -35,6 +40,7 @@ from smojax import scenario
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.engine import metrics as M
 
+
 def kinematics(p) -> tuple:
     """``(l1, l2, nominal l1, nominal l2, base x, base y)`` per robot, each ``(2,)`` [m]."""
     r, u = p.robot, p.unc
@@ -44,7 +50,7 @@ def kinematics(p) -> tuple:
 
 
 def _ee(K, tr):
-    """End-effector position and the link sines in the ``(2, B)`` layout."""
+    """End-effector position and the link sines: one robot's, or both robots' in the ``(2, B)`` layout."""
     l1, l2, _, _, bx, by = K
     c1, s1, c2, s2 = tr
     c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
