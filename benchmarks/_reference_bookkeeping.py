@@ -114,8 +114,8 @@ def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("
     """``(f, args)``: ``n`` steps of ``B`` settings with the bookkeeping, compiled by ``jax.jit``.
 
     ``args = (S, P, K, bands)``: the state ``(q1, q2, w1, w2, d1, d2)`` as ``(2, B)`` arrays, or
-    pairs in the ``"B"`` layout (replace them to vary the settings), the step's and the kinematics' parameters (``(2, 1)``
-    each) and the metric settings (:class:`smojax.engine.metrics.Bands`, scalars). ``f(*args)``
+    pairs in the ``"B"`` layout (replace them to vary the settings), the step's and the
+    kinematics' parameters (``(2, 1)`` each) and the metric settings (:class:`smojax.engine.metrics.Bands`, scalars). ``f(*args)``
     returns ``(state, xhat, acc, e0, status, t_fail)``: :func:`metrics` turns them into
     smojax's metrics.
 
@@ -191,7 +191,7 @@ def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("
                     new = m._advance(dt, *own, T)
                     outs.append((new,) + _diagnostics(dt, T, own[2], own[3], tuple(k[r] for k in K), tr_r,
                                                       tuple(c[r] for c in xh)) + (trig(new[0], new[1]),))
-                return jax.tree_util.tree_map(lambda a, b: (a, b), *outs)
+                return pair(*outs)
 
             new, xh_new, (u1, u2, te1, te2), tr_new = _held(stage, token, "step" in hold)
 
@@ -238,14 +238,12 @@ def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("
                         tv_s + jnp.where(first, s4(lambda v: jnp.sqrt(v * v + bands.tv_eps ** 2) - bands.tv_eps), 0.0),
                         jnp.maximum(peak, jnp.maximum(jnp.maximum(jnp.abs(u1[0]), jnp.abs(u2[0])),
                                                       jnp.maximum(jnp.abs(u1[1]), jnp.abs(u2[1])))))
-                new_acc = (na + 1, task, joint, rest, (u1, u2))
-                return new_acc
+                return na + 1, task, joint, rest, (u1, u2)
 
             new_acc = _held(fold, token, "metrics" in hold)
             acc = jax.tree_util.tree_map(lambda a, b: jnp.where(counted, a, b), new_acc, acc)
             return (carry, acc, status, t_fail), None
 
-        X1, X2 = ee(tr0)[:2]
         c0 = ((S, (X1, X2), tr0), acc0, jnp.full((B,), STATUS_OK, jnp.int32), jnp.full((B,), jnp.inf, fdt))
         (st, acc, status, t_fail), _ = lax.scan(body, c0, jnp.arange(n, dtype=jnp.int32))
         return st[0], st[1], acc, e0, status, t_fail

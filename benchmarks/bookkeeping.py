@@ -153,6 +153,11 @@ def _run_in_blocks(p, cfg, *, remat=False, block=8):
 _FINITE = C._finite
 
 
+def _fusions(compiled) -> int:
+    """The fusions (kernels of fused operations) in a compiled program."""
+    return len(re.findall(r"= \S+ fusion\(", compiled.as_text()))
+
+
 def _finite_of_state(tree):
     return _FINITE(tree) if isinstance(tree, C.CState) else jnp.asarray(True)
 
@@ -183,18 +188,18 @@ def measure(B: int, dtype: str, rounds: int, hands: dict = HANDS) -> dict:
             sim._ENGINES["components"], sim.run, C._finite = eng._replace(make_step=make_step), r, fin
             sim._cached.cache_clear()
             c = compile_run(cfg, batched=True, in_axes=in_axes).lower(bp).compile()
-            progs[name] = (c, (bp,), len(re.findall(r"= \S+ fusion\(", c.as_text())))
+            progs[name] = (c, (bp,), _fusions(c))
     finally:
         sim._ENGINES["components"], sim.run, C._finite = eng, run, finite
         sim._cached.cache_clear()
     for lay in ("2B", "B"):
         f, args = ceiling.scalar_program(B, np.dtype(dtype), n, lay, tuned=True, shared=True, poly=True)
         c = f.lower(*args).compile()  # timed as compiled, like the engine's programs
-        progs[f"ceiling [{lay},shared,poly]"] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
+        progs[f"ceiling [{lay},shared,poly]"] = (c, args, _fusions(c))
     for name, (hold, layout) in hands.items():
         f, args = handwritten.program(B, np.dtype(dtype), n, poly=True, hold=hold, layout=layout)
         c = f.lower(*args).compile()
-        progs[name] = (c, args, len(re.findall(r"= \S+ fusion\(", c.as_text())))
+        progs[name] = (c, args, _fusions(c))
     for f, args, _ in progs.values():
         jax.block_until_ready(f(*args))
     best = dict.fromkeys(progs, 0.0)
