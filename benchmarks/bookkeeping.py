@@ -23,6 +23,10 @@ and as a fraction of the ``[2B,shared,poly]`` ceiling of the same process:
   reduced over time (sums, maxima, the settling snapshot by a cumulative sum, the smoothed
   time outside the band, the total variations): an accumulator updated once per block instead
   of every step (a candidate design, measured; its metrics are not returned);
+* ``step, sweep_10k's metrics``: the component step with ``SimConfig.metrics`` set to the eight
+  metrics ``benchmarks/sweep_10k.toml`` keeps (the accumulator's other fields left out of the
+  step, as a sweep compiles it); ``without status, sweep_10k's metrics``: the same without the
+  status stage;
 * ``by hand``: the ceiling's ``[2B,shared,poly]`` step with the same bookkeeping written by
   hand (``_reference_bookkeeping.py``: the kinematic observer's estimate, all 28 metrics, the
   status test; its metrics and status are smojax's, a test holds them), the step and the
@@ -46,11 +50,13 @@ never beside another benchmark.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import os
 import re
 import sys
 import time
+import tomllib
 
 import jax
 
@@ -76,6 +82,8 @@ from smojax.engine.axes import take_shared  # noqa: E402
 from smojax.engine.metrics import finalize  # noqa: E402
 
 DT = 1e-3
+with open(os.path.join(os.path.dirname(__file__), "sweep_10k.toml"), "rb") as _f:
+    SWEEP_METRICS = tuple(tomllib.load(_f)["metrics"]["keep"])  # the eight metrics sweep_10k keeps
 BLOCKS = (8, 16)
 HAND = "by hand"  # the ceiling's step with the bookkeeping written by hand (_reference_bookkeeping.py)
 HELD = ("step", "status")
@@ -163,7 +171,7 @@ def _finite_of_state(tree):
 
 
 def _variants():
-    """name -> (make_step, run, the components module's finiteness test)."""
+    """name -> (make_step, run, the components module's finiteness test, the metrics asked for)."""
     out = {"step": (C.make_step, sim.run, C._finite)}
     for w in (("metrics",), ("status",), ("metrics", "status")):
         name = "without " + ("both" if len(w) == 2 else w[0])
@@ -171,6 +179,10 @@ def _variants():
     out["status of the state alone"] = (C.make_step, sim.run, _finite_of_state)
     for k in BLOCKS:
         out[f"metrics in blocks of {k}"] = (C.make_step, functools.partial(_run_in_blocks, block=k), C._finite)
+    out = {k: v + (None,) for k, v in out.items()}
+    out["step, sweep_10k's metrics"] = (C.make_step, sim.run, C._finite, SWEEP_METRICS)
+    out["without status, sweep_10k's metrics"] = (functools.partial(C.make_step, without=("status",)), sim.run,
+                                                  C._finite, SWEEP_METRICS)
     return out
 
 
@@ -184,10 +196,11 @@ def measure(B: int, dtype: str, rounds: int, hands: dict = HANDS) -> dict:
     eng, run, finite = sim._ENGINES["components"], sim.run, C._finite
     progs = {}
     try:
-        for name, (make_step, r, fin) in _variants().items():
+        for name, (make_step, r, fin, metrics) in _variants().items():
             sim._ENGINES["components"], sim.run, C._finite = eng._replace(make_step=make_step), r, fin
             sim._cached.cache_clear()
-            c = compile_run(cfg, batched=True, in_axes=in_axes).lower(bp).compile()
+            cf = cfg if metrics is None else dataclasses.replace(cfg, metrics=metrics)
+            c = compile_run(cf, batched=True, in_axes=in_axes).lower(bp).compile()
             progs[name] = (c, (bp,), _fusions(c))
     finally:
         sim._ENGINES["components"], sim.run, C._finite = eng, run, finite
@@ -234,7 +247,7 @@ def main():
             print(f"\n{dtype}, B = {B}: setting-steps/s, fraction of the [2B,shared,poly] ceiling, fusions in the "
                   "program, fraction of 'by hand' (the same work written out)")
             for k, (v, nf) in res.items():
-                print(f"  {k:30s} {v:9.3g}  {v / top:5.2f}  {nf:4d}  {v / hand:5.2f}", flush=True)
+                print(f"  {k:38s} {v:9.3g}  {v / top:5.2f}  {nf:4d}  {v / hand:5.2f}", flush=True)
 
 
 if __name__ == "__main__":
