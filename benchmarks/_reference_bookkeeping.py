@@ -245,7 +245,7 @@ def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("
             return (carry, acc, status, t_fail), None
 
         c0 = ((S, (X1, X2), tr0), acc0, jnp.full((B,), STATUS_OK, jnp.int32), jnp.full((B,), jnp.inf, fdt))
-        (st, acc, status, t_fail), _ = lax.scan(body, c0, jnp.arange(n, dtype=jnp.int32))
+        st, acc, status, t_fail = ceiling.scan_counted(body, c0, n, jnp.int32)
         return st[0], st[1], acc, e0, status, t_fail
 
     return jax.jit(run), (S, P, K, bands)

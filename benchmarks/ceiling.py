@@ -77,6 +77,20 @@ from smojax import _elementary  # noqa: E402
 DT = 1e-3
 
 
+def scan_counted(body, c0, n: int, dtype):
+    """The final carry of ``n`` steps of ``body(c, k) -> (c, None)``, ``k = 0 .. n-1`` as a
+    ``dtype`` scalar carried in the loop, as the engine carries its step index
+    (``smojax.engine.simulate._scan_steps``): an ``xs`` array of ``n`` indices makes XLA's CPU
+    runtime dispatch the loop body's kernels through its dependency graph instead of in
+    sequence, which slows a loop of many small kernels (docs/performance.md, "The step index
+    carried, not read")."""
+    def counted(c, _):
+        c, k = c
+        return (body(c, k)[0], k + 1), None
+
+    return jax.lax.scan(counted, (c0, jnp.zeros((), dtype)), None, length=n)[0][0]
+
+
 def _numpy_like(poly: bool):
     """``jax.numpy`` with smojax's elementary functions of kind ``"vectorised"`` (with ``poly``)
     or ``"xla"`` for ``sin``/``cos``/``log`` (:mod:`smojax._elementary`), and ``sincos``."""
@@ -178,7 +192,7 @@ def scalar_program(B, dtype, n, layout, tuned=False, codegen="xla", shared=False
             c0 = (S, trig(S[0], S[1]), trig(S[6], S[7])) if layout == "B" else (S, trig(S[0], S[1]))
         else:
             c0 = S
-        return jax.lax.scan(body, c0, jnp.arange(n, dtype=dtype))[0]
+        return scan_counted(body, c0, n, dtype)
 
     def run_lanes(S, P):
         """``2Bv``: one robot's code, ``vmap``-ped over a named robot axis of 2 (outermost, so
@@ -198,7 +212,7 @@ def scalar_program(B, dtype, n, layout, tuned=False, codegen="xla", shared=False
                                        d1, d2, tr)
                 return (new, trig(new[0], new[1])), None
 
-            return jax.lax.scan(body, (S, trig(S[0], S[1])), jnp.arange(n, dtype=dtype))[0]
+            return scan_counted(body, (S, trig(S[0], S[1])), n, dtype)
 
         return jax.vmap(lane, axis_name="robot")(S, P)
 

@@ -207,9 +207,9 @@ def test_rows_are_laid_out_without_spare_places():
     assert rows._to_rows(x[:10], 10, 1, rows.WIDTH).shape == (1, rows.WIDTH)
 
 
-def _spread_s1(n: int, dtype: str):
+def _spread_s1(n: int, dtype: str, horizon: float = 0.05):
     """S1 in the component form with ``task.k4c``, ``task.k5`` spread over ``n`` settings."""
-    p, c = smojax.scenario("s1", horizon=0.05, dt=1e-3, engine="components", dtype=dtype)
+    p, c = smojax.scenario("s1", horizon=horizon, dt=1e-3, engine="components", dtype=dtype)
     rng = np.random.default_rng(11)
     pb = smojax.broadcast_params(p, n)
     for leaf in ("task.k4c", "task.k5"):
@@ -269,10 +269,12 @@ def test_the_loop_of_a_small_batch_holds_no_array_over_512_bytes(n, dtype, row):
     """64 settings in float64 (one row), 128 in float32 (two), two (2,)-shaped leaves swept: the
     time loop's arrays are the components of the batch's rows (512 bytes), within the size up
     to which XLA's CPU runtime runs a loop body's kernels one after another
-    (smojax.engine._parts; rows without spare places, smojax.engine.rows)."""
+    (smojax.engine._parts; rows without spare places, smojax.engine.rows). 300 steps: an array
+    of the step indices read in the loop would be 1200 bytes (the index is carried instead:
+    simulate._scan_steps)."""
     from smojax.engine import simulate
 
-    pb, c = _spread_s1(n, dtype)
+    pb, c = _spread_s1(n, dtype, horizon=0.3)
     simulate._cached.cache_clear()
     shapes = _loop_arrays(smojax.compile(c, batched=True).lower(pb).compile().as_text())
     assert row in shapes

@@ -118,9 +118,9 @@ def _scan_carry(jaxpr):
 @pytest.mark.parametrize("engine", ["reference", "components"])
 def test_shared_parameters_start_every_carry_leaf_batched(engine):
     """With one swept leaf and every other parameter shared, each carry leaf but the step counter
-    enters the time loop with the batch axis (tied to the setting), so ``lax.scan`` batches
-    its body once; among them the component form's exogenous sines, which depend on shared
-    parameters alone."""
+    (and the component form's step index, carried last: ``simulate._scan_steps``) enters the
+    time loop with the batch axis (tied to the setting), so ``lax.scan`` batches its body once;
+    among them the component form's exogenous sines, which depend on shared parameters alone."""
     from smojax.engine import axes
     from smojax.engine import simulate as sim
 
@@ -131,6 +131,9 @@ def test_shared_parameters_start_every_carry_leaf_batched(engine):
     carry = _scan_carry(jax.make_jaxpr(fn)(shared).jaxpr)
     shapes = [v.aval.shape for v in carry]
     assert shapes[0] == () and len(shapes) > 20
+    if engine == "components":
+        assert shapes[-1] == () and carry[-1].aval.dtype == jnp.int32  # the step index
+        shapes = shapes[:-1]
     assert all(s[:1] == (3,) for s in shapes[1:]), shapes
 
 

@@ -460,9 +460,9 @@ def make_step(p: Params, cfg: SimConfig, *, without: tuple[str, ...] = ()):
     """The scan body ``step(carry, i) -> (carry, (state, diag))`` of one setting, in component form.
 
     ``carry = (n, state, known, acc, status, t_fail, channel)``; failure handling as in
-    :func:`smojax.engine.step.make_step`. ``i`` is the scan's step index (an unbatched int32
-    array: ``lax.scan(step, carry, jnp.arange(N))``), whose only use is the always-true runtime
-    predicate of the materialisation points.
+    :func:`smojax.engine.step.make_step`. ``i`` is the step's index (an unbatched int32
+    scalar, as :func:`smojax.engine.simulate._scan_steps` carries it), whose only use is the
+    always-true runtime predicate of the materialisation points.
 
     ``without``: for measurements of what the step's bookkeeping costs (``python
     benchmarks/bookkeeping.py``), not for runs: ``"metrics"`` leaves the

@@ -97,11 +97,28 @@ def _segmentation(n: int) -> tuple[int, int, int]:
     return (seg,) + divmod(n, seg)
 
 
-def _steps(n: int, indexed: bool = True):
-    """The scan's ``xs``: the step indices ``0 .. n-1`` (int32, unbatched under ``vmap``) for the
-    component engine's materialisation points, ``None`` for the reference engine (which reads no
-    index; an ``xs`` costs it a kernel per step, 45 % of a one-setting step)."""
-    return jnp.arange(n, dtype=jnp.int32) if indexed else None
+def _scan_steps(body, carry, n: int, indexed: bool = True):
+    """``lax.scan(body, carry, ..., length=n)``: ``n`` steps of ``body(c, i) -> (c, y)``.
+
+    With ``indexed`` (the component engine), ``i`` is the step's index ``0 .. n-1`` (int32,
+    unbatched under ``vmap``) for the materialisation points' always-true predicate, carried
+    in the loop as a counter rather than read from an ``xs`` array: an array of ``n`` indices
+    (over 512 bytes from 129 steps on) makes XLA's CPU runtime dispatch the loop body's
+    kernels through its dependency graph instead of in sequence, 1.2x (float64) and 1.3x
+    (float32) slower at 64 settings, the same bits (docs/performance.md, "The step index
+    carried, not read"). Without ``indexed`` (the reference engine, which reads no index),
+    ``i`` is ``None``.
+    """
+    if not indexed:
+        return jax.lax.scan(body, carry, None, length=n)
+
+    def counted(c, _):
+        c, i = c
+        c, y = body(c, i)
+        return (c, i + 1), y
+
+    (carry, _), ys = jax.lax.scan(counted, (carry, jnp.zeros((), jnp.int32)), None, length=n)
+    return carry, ys
 
 
 def _zero_of(x) -> jax.Array:
@@ -164,11 +181,11 @@ def scan_checkpointed(body, carry, n: int, indexed: bool = True):
 
     @jax.checkpoint
     def block(c, _):
-        return jax.lax.scan(body, c, _steps(seg, indexed), length=seg)[0], None
+        return _scan_steps(body, c, seg, indexed)[0], None
 
     carry, _ = jax.lax.scan(block, carry, None, length=outer)
     if rest:
-        carry = jax.checkpoint(lambda c: jax.lax.scan(body, c, _steps(rest, indexed), length=rest)[0])(carry)
+        carry = jax.checkpoint(lambda c: _scan_steps(body, c, rest, indexed)[0])(carry)
     return carry
 
 
@@ -196,7 +213,7 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
         if remat:
             carry = scan_checkpointed(body, carry, cfg.n_steps, indexed)
         else:
-            carry, _ = jax.lax.scan(body, carry, _steps(cfg.n_steps, indexed), length=cfg.n_steps)
+            carry, _ = _scan_steps(body, carry, cfg.n_steps, indexed)
         traj = None
     else:
         if remat:
@@ -206,8 +223,8 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
             # The step traced once: its record's types give the recorder's initial value, and
             # the inner loop evaluates the same jaxpr (a second trace of the step cost as much
             # as the first).
-            idx = jnp.arange(k)  # the inner loop's step indices (the default integer type)
-            step_once, (_, rec_shapes) = traced_once(step, c, jax.ShapeDtypeStruct((), idx.dtype))
+            # The inner loop's step indices 0 .. k-1 (int32, carried: _scan_steps).
+            step_once, (_, rec_shapes) = traced_once(step, c, jax.ShapeDtypeStruct((), jnp.int32))
 
             def inner(ci, i):
                 c2, rec = ci
@@ -217,11 +234,11 @@ def run(p: Params, cfg: SimConfig, *, remat: bool = False) -> SimResult:
 
             rec0 = zeros_of(rec_shapes)
             rec0 = _per_setting(rec0, _zero_of(jax.tree_util.tree_leaves(c[1])[0]))
-            (c, rec), _ = jax.lax.scan(inner, (c, rec0), idx)
+            (c, rec), _ = _scan_steps(inner, (c, rec0), k)
             return c, rec
 
         if k == 1:  # every step: the body itself (a one-step inner loop would be inlined and fused differently)
-            carry, rec = jax.lax.scan(step, carry, _steps(cfg.n_steps, indexed), length=cfg.n_steps)
+            carry, rec = _scan_steps(step, carry, cfg.n_steps, indexed)
         else:
             carry, rec = jax.lax.scan(block, carry, None, length=cfg.n_steps // k)
         xs, ds = jax.vmap(lambda r: eng.record(r, cfg))(rec)
@@ -423,7 +440,7 @@ def _segmented(config: SimConfig, batched: bool, target: int, devices: tuple | N
     def advance(p, carry):
         p = cast_tree(p, dtype)
         step = eng.make_step(p, config)
-        return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, _steps(seg, indexed), length=seg)[0]
+        return _scan_steps(lambda c, i: (step(c, i)[0], None), carry, seg, indexed)[0]
 
     def advance_rest(p, rest, n):
         out = advance(p, (n,) + tuple(rest))
