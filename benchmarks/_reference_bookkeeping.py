@@ -39,6 +39,7 @@ import ceiling
 from smojax import scenario
 from smojax._types import STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK
 from smojax.engine import metrics as M
+from smojax.engine.simulate import _scan_steps
 
 
 def kinematics(p) -> tuple:
@@ -245,7 +246,7 @@ def program(B: int, dtype, n: int, poly: bool = True, hold: tuple[str, ...] = ("
             return (carry, acc, status, t_fail), None
 
         c0 = ((S, (X1, X2), tr0), acc0, jnp.full((B,), STATUS_OK, jnp.int32), jnp.full((B,), jnp.inf, fdt))
-        st, acc, status, t_fail = ceiling.scan_counted(body, c0, n, jnp.int32)
+        st, acc, status, t_fail = _scan_steps(body, c0, n)[0]
         return st[0], st[1], acc, e0, status, t_fail
 
     return jax.jit(run), (S, P, K, bands)

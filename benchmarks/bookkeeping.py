@@ -68,7 +68,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from jax import lax  # noqa: E402
 
 import ceiling  # noqa: E402
 import _reference_bookkeeping as handwritten  # noqa: E402
@@ -147,12 +146,12 @@ def _run_in_blocks(p, cfg, *, remat=False, block=8):
             return ci, ((d.eps[0].x, d.eps[0].y), (d.e[0].x, d.e[0].y), comps(d.theta_err), comps(d.xtilde),
                         comps(d.tau))
 
-        state, ys = lax.scan(inner, state, b * block + jnp.arange(block, dtype=jnp.int32))
+        state, ys = sim._scan_steps(inner, state, block)
         a, tau_prev = _block_fold(a, tau_prev, ys, b * block, cfg.dt)
         return (state, a, tau_prev), None
 
     init = (carry, (zero,) * 26, (zero,) * 4)
-    (carry, a, _), _ = lax.scan(one_block, init, jnp.arange(cfg.n_steps // block, dtype=jnp.int32))
+    (carry, a, _), _ = sim._scan_steps(one_block, init, cfg.n_steps // block)
     x, acc, status, t_fail = eng.unpack(carry, cfg)
     m = finalize(acc, cfg.dt, cfg.space, cfg.metrics)
     return sim.SimResult(m._replace(eps_d_mm=m.eps_d_mm + sum(a)), status, t_fail, x, None)  # every value kept live
@@ -172,17 +171,15 @@ def _finite_of_state(tree):
 
 def _variants():
     """name -> (make_step, run, the components module's finiteness test, the metrics asked for)."""
-    out = {"step": (C.make_step, sim.run, C._finite)}
+    without = lambda *w: functools.partial(C.make_step, without=w)  # noqa: E731
+    out = {"step": (C.make_step, sim.run, C._finite, None)}
     for w in (("metrics",), ("status",), ("metrics", "status")):
-        name = "without " + ("both" if len(w) == 2 else w[0])
-        out[name] = (functools.partial(C.make_step, without=w), sim.run, C._finite)
-    out["status of the state alone"] = (C.make_step, sim.run, _finite_of_state)
+        out["without " + ("both" if len(w) == 2 else w[0])] = (without(*w), sim.run, C._finite, None)
+    out["status of the state alone"] = (C.make_step, sim.run, _finite_of_state, None)
     for k in BLOCKS:
-        out[f"metrics in blocks of {k}"] = (C.make_step, functools.partial(_run_in_blocks, block=k), C._finite)
-    out = {k: v + (None,) for k, v in out.items()}
+        out[f"metrics in blocks of {k}"] = (C.make_step, functools.partial(_run_in_blocks, block=k), C._finite, None)
     out["step, sweep_10k's metrics"] = (C.make_step, sim.run, C._finite, SWEEP_METRICS)
-    out["without status, sweep_10k's metrics"] = (functools.partial(C.make_step, without=("status",)), sim.run,
-                                                  C._finite, SWEEP_METRICS)
+    out["without status, sweep_10k's metrics"] = (without("status"), sim.run, C._finite, SWEEP_METRICS)
     return out
 
 

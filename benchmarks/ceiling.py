@@ -72,23 +72,10 @@ from smojax import batch_axes, broadcast_params, scenario, simulate_batch  # noq
 from smojax.engine.axes import take_shared  # noqa: E402
 from smojax import compile as compile_run  # noqa: E402
 from smojax.engine.codegen import jit as jit_codegen  # noqa: E402
+from smojax.engine.simulate import _scan_steps  # noqa: E402  (the step index carried, as the engine's loops do)
 from smojax import _elementary  # noqa: E402
 
 DT = 1e-3
-
-
-def scan_counted(body, c0, n: int, dtype):
-    """The final carry of ``n`` steps of ``body(c, k) -> (c, None)``, ``k = 0 .. n-1`` as a
-    ``dtype`` scalar carried in the loop, as the engine carries its step index
-    (``smojax.engine.simulate._scan_steps``): an ``xs`` array of ``n`` indices makes XLA's CPU
-    runtime dispatch the loop body's kernels through its dependency graph instead of in
-    sequence, which slows a loop of many small kernels (docs/performance.md, "The step index
-    carried, not read")."""
-    def counted(c, _):
-        c, k = c
-        return (body(c, k)[0], k + 1), None
-
-    return jax.lax.scan(counted, (c0, jnp.zeros((), dtype)), None, length=n)[0][0]
 
 
 def _numpy_like(poly: bool):
@@ -174,7 +161,7 @@ def scalar_program(B, dtype, n, layout, tuned=False, codegen="xla", shared=False
 
     def run(S, P):
         def body(c, k):
-            t = k * DT
+            t = k.astype(dtype) * DT
             if layout == "B":
                 st, ta, tb = c if tuned else (c, None, None)
                 qa1, qa2, wa1, wa2, dla1, dla2, qb1, qb2, wb1, wb2, dlb1, dlb2 = st
@@ -192,7 +179,7 @@ def scalar_program(B, dtype, n, layout, tuned=False, codegen="xla", shared=False
             c0 = (S, trig(S[0], S[1]), trig(S[6], S[7])) if layout == "B" else (S, trig(S[0], S[1]))
         else:
             c0 = S
-        return scan_counted(body, c0, n, dtype)
+        return _scan_steps(body, c0, n)[0]
 
     def run_lanes(S, P):
         """``2Bv``: one robot's code, ``vmap``-ped over a named robot axis of 2 (outermost, so
@@ -208,11 +195,11 @@ def scalar_program(B, dtype, n, layout, tuned=False, codegen="xla", shared=False
 
             def body(c, k):
                 (q1, q2, w1, w2, d1, d2), tr = c
-                new = m._semi_implicit(k * DT, DT, Pl, 0, q1, q2, w1, w2, swap(q1), swap(q2), swap(w1), swap(w2),
+                new = m._semi_implicit(k.astype(dtype) * DT, DT, Pl, 0, q1, q2, w1, w2, swap(q1), swap(q2), swap(w1), swap(w2),
                                        d1, d2, tr)
                 return (new, trig(new[0], new[1])), None
 
-            return scan_counted(body, (S, trig(S[0], S[1])), n, dtype)
+            return _scan_steps(body, (S, trig(S[0], S[1])), n)[0]
 
         return jax.vmap(lane, axis_name="robot")(S, P)
 
