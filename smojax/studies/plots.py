@@ -13,6 +13,7 @@ from __future__ import annotations
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib import patheffects
 
 from smojax._types import STATUS_OK
 from smojax.engine.metrics import label
@@ -25,6 +26,10 @@ def save(fig, path, dpi: int = 110) -> None:
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
 
+
+# withTickedStroke's ticks at +135 degrees point to the side of a contour line where the field is
+# higher (contour lines keep the higher values on one side): for the region's fraction, inside.
+_TICKS_INSIDE = 135
 
 MAX_POINTS = 4000  # per trajectory line; an axes here is at most ~1000 pixels wide
 
@@ -272,7 +277,8 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
     cells that never settle (``inf``) are drawn dark with a dot. With ``region``
     (``t_max_s``, ``err_metric``, ``err_max``) the contour of "settles within
     ``t_max_s`` with error below ``err_max``" (in at least half of the reduced
-    settings) is drawn in red. ``flipped`` (bool, the shape of ``ds["status"]``) marks the
+    settings) is drawn in red, with ticks on its inner side; where the map holds no boundary,
+    the legend says whether every cell or none lies inside. ``flipped`` (bool, the shape of ``ds["status"]``) marks the
     cells holding a setting whose success changed under the step-size check (an orange ring).
     """
     dims = list(ds[metric].dims)
@@ -321,11 +327,16 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
             err = np.where(ok, np.asarray(ds[region["err_metric"]].values, dtype=float), np.inf)
             good = ((t <= region["t_max_s"]) & (err <= region["err_max"])).astype(float)
             frac = _reduce_to(good, dims, keep, "mean")
+            rule = f"settles < {region['t_max_s']:g} s, {region['err_metric']} < {region['err_max']:g}"
+            ticks = [patheffects.withTickedStroke(angle=_TICKS_INSIDE, spacing=7, length=0.7)]
             if 0 < frac.max() and frac.min() < 1 and min(frac.shape) > 1:
                 cs = ax.contour(xv, yv, frac.T, levels=[0.5], colors="red", linewidths=2)
-                cs.set_label("")
-            ax.plot([], [], color="red", lw=2,
-                    label=f"settles < {region['t_max_s']:g} s, {region['err_metric']} < {region['err_max']:g}")
+                cs.set(path_effects=ticks, label="")
+                ax.plot([], [], color="red", lw=2, path_effects=ticks, label=f"region (ticks inside): {rule}")
+            else:  # no boundary to draw (one side only, or a single row): say how much lies inside
+                k, n = int((frac >= 0.5).sum()), frac.size
+                where = "every cell" if k == n else "no cell" if k == 0 else f"{k} of {n} cells"
+                ax.plot([], [], color="red", lw=2, ls=":", label=f"region: {rule} ({where} of this map)")
         ax.set_ylabel(yname)
         if ylog:
             ax.set_yscale("log")
