@@ -81,8 +81,34 @@ def _engine_args(p: argparse.ArgumentParser) -> None:
     _plugin_arg(p)
 
 
+def _version_line() -> str:
+    """``smojax X (jax ..., jaxlib ..., numpy ..., python ...)``, from the installed metadata
+    (nothing imported: the line a bug report should quote)."""
+    import platform
+    from importlib import metadata
+
+    def v(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    libs = ", ".join(f"{n} {v(n)}" for n in ("jax", "jaxlib", "numpy", "optax", "xarray", "zarr"))
+    return f"smojax {v('smojax')} ({libs}, python {platform.python_version()})"
+
+
+class _Version(argparse.Action):
+    """``--version``: the line as it is (argparse's own action would wrap it to the terminal)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(_version_line())
+        parser.exit()
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="smojax", description="Batch simulator for SMOBC bilateral teleoperation.")
+    ap.add_argument("--version", action=_Version, nargs=0,
+                    help="print the versions of smojax and of the libraries its results depend on, and exit")
     sub = ap.add_subparsers(dest="command", required=True)
     rp = sub.add_parser("reproduce", help="run the paper's Section 4 scenarios; write figures and Table 2")
     rp.add_argument("--out", required=True, help="output directory")

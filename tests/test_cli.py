@@ -1,12 +1,14 @@
 """The command line, run as a user would (a real subprocess)."""
 
 import csv
+import os
 import subprocess
 import sys
 
 
-def _smojax(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "smojax.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+def _smojax(*args, cwd=None, env=None):
+    return subprocess.run([sys.executable, "-m", "smojax.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=600, env=env)
 
 
 def test_reproduce_writes_figures_and_table2(tmp_path):
@@ -38,3 +40,18 @@ def test_unknown_command_fails_without_traceback():
     r = _smojax("frobnicate")
     assert r.returncode != 0
     assert "Traceback" not in r.stderr and "invalid choice" in r.stderr
+
+
+def test_version_names_smojax_and_the_libraries_its_results_depend_on():
+    from importlib import metadata
+
+    import smojax
+
+    r = _smojax("--version", env={**os.environ, "COLUMNS": "40"})  # argparse wraps its text to COLUMNS
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    line = r.stdout.strip()
+    assert "\n" not in line  # one line, to paste into a report, however narrow the terminal
+    assert line.startswith(f"smojax {smojax.__version__} (")
+    for lib in ("jax", "jaxlib", "numpy", "optax", "xarray", "zarr"):
+        assert f"{lib} {metadata.version(lib)}" in line, lib
+    assert _smojax("--version", "sweep").returncode == 0  # exits before any command runs
