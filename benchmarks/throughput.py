@@ -201,7 +201,7 @@ def main():
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer sizes and steps (under 3 minutes)")
-    ap.add_argument("--json", help="write the records to this file")
+    ap.add_argument("--json", help="write the records to this file (rewritten after every row)")
     ap.add_argument("--no-reference", action="store_true", help="time smojax only (e.g. on a GPU)")
     _kernels.add_option(ap)
     ap.add_argument("--codegen", default="reproducible", choices=("reproducible", "xla"),
@@ -267,6 +267,8 @@ def main():
                       f"compile {s['compile_s']:.1f} / {sc['compile_s']:.1f} s, "
                       f"{s['flops_per_step']:.0f} flops and {s['transcendentals_per_step']:.0f} transcendentals per setting-step",
                       flush=True)
+                if args.json:
+                    _write_json(records, args.json)
     if not args.no_reference:
         sc = bench_scipy()
         records.append({"impl": "scipy", "dtype": "float64", "batch": 1, "integrator": "LSODA", **sc})
@@ -276,8 +278,16 @@ def main():
               f"B={one['batch']} per setting-step is {one['setting_steps_per_s'] / sc['setting_steps_per_s']:.0f}x faster")
     print(f"peak RSS {_peak_mb():.0f} MB, total {time.perf_counter() - t_start:.0f} s")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(records, f, indent=2)
+        _write_json(records, args.json)
+
+
+def _write_json(records: list, path: str) -> None:
+    """Write the records so far, whole or not at all (a run stopped by a time limit, as in
+    benchmarks/gpu.sh, keeps the rows it finished)."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(records, f, indent=2)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
