@@ -106,8 +106,11 @@ def _scan_carry(jaxpr):
     """The carry operands of the (one) ``scan`` in ``jaxpr`` (searched through nested jaxprs)."""
     for eqn in jaxpr.eqns:
         if eqn.primitive.name == "scan":
-            k = eqn.params["num_consts"]
-            return eqn.invars[k:k + eqn.params["num_carry"]]
+            if "num_consts" in eqn.params:
+                k, n = eqn.params["num_consts"], eqn.params["num_carry"]
+            else:  # JAX 0.11 and later: the operands' flat trees, (consts, carry, xs)
+                k, n = (len(list(t.vals)) for t in eqn.params["ft_in"].unpack()[:2])
+            return eqn.invars[k:k + n]
         for sub in jax.extend.core.jaxprs_in_params(eqn.params):
             found = _scan_carry(sub)
             if found is not None:
