@@ -13,7 +13,7 @@
 #   smojax sweep benchmarks/sweep_10k_reference.toml --out OUTDIR/sweep_10k_r --quiet --no-plot
 # (sweep_10k with the engine its file leaves to "auto": the component form; then in pair arrays)
 # each under its own time limit (240, 120 and 120 s), and writes OUTDIR/gpu.json: the card's
-# name, each part's exit status and wall time, the throughput records. A part that fails or
+# name, the JAX version, each part's exit status and wall time, the throughput records. A part that fails or
 # runs out of time is recorded as such and the others still run; the throughput benchmark
 # rewrites its JSON after every row, so a run stopped by its limit keeps the rows it finished. Designed to finish in under
 # 8 minutes on one H100-class card. SMOJAX_GPU_ALLOW_CPU=1 runs the same steps on whatever
@@ -49,7 +49,7 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false   # one process, but leave memory to 
 import os
 import jax
 d = jax.devices()[0]
-print(d.platform, "|", d.device_kind, "|", len(jax.devices()))
+print(d.platform, "|", d.device_kind, "|", len(jax.devices()), "|", jax.__version__)
 if d.platform != "gpu" and not os.environ.get("SMOJAX_GPU_ALLOW_CPU"):
     raise SystemExit(f"no GPU visible to JAX (it found {d.platform}); SMOJAX_GPU_ALLOW_CPU=1 runs anyway")
 PY
@@ -72,14 +72,14 @@ part sweep_10k_reference 120 "$py" -m smojax.cli sweep benchmarks/sweep_10k_refe
 "$py" - "$out" <<'PY'
 import json, os, sys
 out = sys.argv[1]
-platform, kind, count = (s.strip() for s in open(f"{out}/device.txt").read().split("|"))
+platform, kind, count, jax_version = (s.strip() for s in open(f"{out}/device.txt").read().split("|"))
 parts = {}
 for line in open(f"{out}/parts.txt"):
     name, rc, wall = line.split()
     parts[name] = {"exit": int(rc), "timed_out": int(rc) == 124, "wall_s": round(float(wall), 2)}
 thr = f"{out}/throughput_gpu.json"
-rec = {"platform": platform, "device": kind, "devices": int(count), "parts": parts,
+rec = {"platform": platform, "device": kind, "devices": int(count), "jax": jax_version, "parts": parts,
        "throughput": json.load(open(thr)) if os.path.exists(thr) else None}
 json.dump(rec, open(f"{out}/gpu.json", "w"), indent=2)
-print(json.dumps({k: rec[k] for k in ("platform", "device", "devices", "parts")}, indent=2))
+print(json.dumps({k: rec[k] for k in ("platform", "device", "devices", "jax", "parts")}, indent=2))
 PY
