@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -146,6 +147,8 @@ def test_report_is_self_contained_and_a_sample_can_be_rerun(tmp_path):
     md = (out / "report.md").read_text()
     for needle in ("95 % CI (Wilson)", "What drives failure", "Worst settings", "smobc_task vs pd"):
         assert needle in md
+    worst_rows = re.findall(r"^\| (\d+) \| (\w+) \|", md.split("## Worst settings")[1], re.M)
+    assert worst_rows and all(st in ("ok", "nonfinite", "diverged") for _, st in worst_rows), worst_rows
     s = json.loads((out / "summary.json").read_text())
     assert s["verify"]["n_checked"] >= 1  # the CLI checks 2 % of the samples at dt / 2 by default
     w = s["controllers"]["pd"]["worst"][0]

@@ -34,7 +34,7 @@ import numpy as np
 
 from smojax.studies import plan as sweepmod
 from smojax.studies.files import check_number, did_you_mean, rule_error
-from smojax._types import STATUS_OK
+from smojax._types import STATUS_NAMES, STATUS_OK
 from smojax.controllers import controllers
 
 ROBUSTNESS_KEYS = ("n", "controllers", "worst", "bins")
@@ -321,8 +321,9 @@ def _markdown(study: Study, s: dict) -> str:
     for c, v in s["controllers"].items():
         keys = list(v["worst"][0]) if v["worst"] else []
         L += [f"### {c}", "", "| " + " | ".join(keys) + " |", "|---" * len(keys) + "|"]
-        for w in v["worst"]:
-            L.append("| " + " | ".join(_f(w[k]) for k in keys) + " |")
+        for w in v["worst"]:  # the status by name: a reader of the report has no table of codes
+            L.append("| " + " | ".join(STATUS_NAMES.get(w[k], _f(w[k])) if k == "status" else _f(w[k])
+                                       for k in keys) + " |")
         L.append("")
     return "\n".join(L)
 
