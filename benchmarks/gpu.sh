@@ -13,11 +13,12 @@
 #   smojax sweep benchmarks/sweep_10k_reference.toml --out OUTDIR/sweep_10k_r --quiet --no-plot
 # (sweep_10k with the engine its file leaves to "auto": the component form; then in pair arrays)
 # each under its own time limit (240, 120 and 120 s), and writes OUTDIR/gpu.json: the card's
-# name, the JAX version, each part's exit status and wall time, the throughput records. A part that fails or
-# runs out of time is recorded as such and the others still run; the throughput benchmark
-# rewrites its JSON after every row, so a run stopped by its limit keeps the rows it finished. Designed to finish in under
-# 8 minutes on one H100-class card. SMOJAX_GPU_ALLOW_CPU=1 runs the same steps on whatever
-# device JAX finds (a check of the script itself on a machine without a GPU).
+# name, the JAX version, each part's exit status and wall time, the throughput records. A part
+# that fails or runs out of time is recorded as such and the others still run; the throughput
+# benchmark rewrites its JSON after every row, so a run stopped by its limit keeps the rows it
+# finished. Designed to finish in under 8 minutes on one H100-class card. SMOJAX_GPU_ALLOW_CPU=1
+# runs the same steps on whatever device JAX finds (a check of the script itself on a machine
+# without a GPU).
 set -uo pipefail
 out=${1:?usage: bash benchmarks/gpu.sh OUTDIR}
 root=$(cd "$(dirname "$0")/.." && pwd)

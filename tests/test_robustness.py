@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from smojax import scenario
+from smojax._types import STATUS_NAMES
 from smojax.studies import robustness
 from smojax.studies import executor
 from smojax.studies.files import ConfigError
@@ -148,7 +149,7 @@ def test_report_is_self_contained_and_a_sample_can_be_rerun(tmp_path):
     for needle in ("95 % CI (Wilson)", "What drives failure", "Worst settings", "smobc_task vs pd"):
         assert needle in md
     worst_rows = re.findall(r"^\| (\d+) \| (\w+) \|", md.split("## Worst settings")[1], re.M)
-    assert worst_rows and all(st in ("ok", "nonfinite", "diverged") for _, st in worst_rows), worst_rows
+    assert worst_rows and all(st in STATUS_NAMES.values() for _, st in worst_rows), worst_rows
     s = json.loads((out / "summary.json").read_text())
     assert s["verify"]["n_checked"] >= 1  # the CLI checks 2 % of the samples at dt / 2 by default
     w = s["controllers"]["pd"]["worst"][0]

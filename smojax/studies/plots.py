@@ -278,8 +278,9 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
     (``t_max_s``, ``err_metric``, ``err_max``) the contour of "settles within
     ``t_max_s`` with error below ``err_max``" (in at least half of the reduced
     settings) is drawn in red, with ticks on its inner side; where the map holds no boundary,
-    the legend says whether every cell or none lies inside. ``flipped`` (bool, the shape of ``ds["status"]``) marks the
-    cells holding a setting whose success changed under the step-size check (an orange ring).
+    the legend says how many of its cells lie inside. ``flipped`` (bool, the shape of
+    ``ds["status"]``) marks the cells holding a setting whose success changed under the
+    step-size check (an orange ring).
     """
     dims = list(ds[metric].dims)
     if not dims:
@@ -328,8 +329,8 @@ def fig_region(ds, metric: str, x: str | None = None, y: str | None = None, redu
             good = ((t <= region["t_max_s"]) & (err <= region["err_max"])).astype(float)
             frac = _reduce_to(good, dims, keep, "mean")
             rule = f"settles < {region['t_max_s']:g} s, {region['err_metric']} < {region['err_max']:g}"
-            ticks = [patheffects.withTickedStroke(angle=_TICKS_INSIDE, spacing=7, length=0.7)]
             if 0 < frac.max() and frac.min() < 1 and min(frac.shape) > 1:
+                ticks = [patheffects.withTickedStroke(angle=_TICKS_INSIDE, spacing=7, length=0.7)]
                 cs = ax.contour(xv, yv, frac.T, levels=[0.5], colors="red", linewidths=2)
                 cs.set(path_effects=ticks, label="")
                 ax.plot([], [], color="red", lw=2, path_effects=ticks, label=f"region (ticks inside): {rule}")

@@ -194,7 +194,7 @@ def analyse(study: Study, ds) -> dict:
                                       for k in ("spearman_failure", "spearman_t_settle")))
         out["controllers"][c] = {
             "success_rate": k / n, "success_ci95": [lo, hi], "n_success": k,
-            "status_counts": {name: int((status == code).sum()) for code, name in ((0, "ok"), (1, "nonfinite"), (2, "diverged"))},
+            "status_counts": {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()},
             "settled_fraction": float(fin.mean()),
             "t_settle_median_s": _q(ts, 0.5), "t_settle_p90_s": _q(ts, 0.9),
             f"{region.err_metric}_median": _q(err, 0.5),
