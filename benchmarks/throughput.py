@@ -33,7 +33,6 @@ checked against each other before timing.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import sys
@@ -60,6 +59,7 @@ from smojax import batch_axes, broadcast_params, scenario, simulate  # noqa: E40
 from smojax.engine.axes import take_shared  # noqa: E402
 from smojax.engine.simulate import _ENGINES, shard  # noqa: E402
 from smojax.engine.simulate import compile as sim_compile  # noqa: E402
+from smojax.studies.chunks import write_json_atomic  # noqa: E402
 
 
 def _peak_mb() -> float:
@@ -268,7 +268,7 @@ def main():
                       f"{s['flops_per_step']:.0f} flops and {s['transcendentals_per_step']:.0f} transcendentals per setting-step",
                       flush=True)
                 if args.json:
-                    _write_json(records, args.json)
+                    write_json_atomic(args.json, records)  # a run stopped by a time limit keeps its rows
     if not args.no_reference:
         sc = bench_scipy()
         records.append({"impl": "scipy", "dtype": "float64", "batch": 1, "integrator": "LSODA", **sc})
@@ -278,16 +278,7 @@ def main():
               f"B={one['batch']} per setting-step is {one['setting_steps_per_s'] / sc['setting_steps_per_s']:.0f}x faster")
     print(f"peak RSS {_peak_mb():.0f} MB, total {time.perf_counter() - t_start:.0f} s")
     if args.json:
-        _write_json(records, args.json)
-
-
-def _write_json(records: list, path: str) -> None:
-    """Write the records so far, whole or not at all (a run stopped by a time limit, as in
-    benchmarks/gpu.sh, keeps the rows it finished)."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(records, f, indent=2)
-    os.replace(tmp, path)
+        write_json_atomic(args.json, records)
 
 
 if __name__ == "__main__":
