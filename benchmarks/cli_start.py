@@ -9,8 +9,9 @@ and runs ``smojax sweep FILE --out DIR --quiet --no-plot --devices 1`` as fresh 
 with its own compile cache directory that it has filled in a first, untimed run; the runs
 differ only in the cache's ``min_compile_s`` (``smojax.use_compile_cache``), alternated in each
 round. Below the threshold a program is not kept: the engine's programs compile for seconds
-and are kept either way, the ~30 one-by-one operations of building a scenario's parameters
-compile for 10-50 ms each. Prints each run's wall time and, per threshold, the median; and
+and are kept either way; one-operation programs compile for 10-50 ms each (building a
+scenario's parameters compiled about 30 of them until they were built on the host,
+docs/performance.md, "A scenario's parameters built on the host"). Prints each run's wall time and, per threshold, the median; and
 the time of ``smojax.scenario("s1")`` in a fresh process without and with a warm cache of
 them. The machine is shared and its speed drifts within minutes: compare the alternated
 medians, not absolute times across runs of this script.

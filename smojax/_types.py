@@ -11,6 +11,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Array = jax.Array
 Scalar = Any  # 0-d array or python float
@@ -47,6 +48,32 @@ def resolve_dtype(name: str) -> jnp.dtype:
             "CLI does this) or ask for dtype='float32'"
         )
     return jnp.dtype(name)
+
+
+def host_array(value: Any, dtype: Any = float) -> Array:
+    """``value`` as a JAX array of ``dtype``, built by NumPy and put on the default device.
+
+    The parameter constructors (:func:`smojax.default_params`, :func:`smojax.scenario`, the
+    controllers' default gains) use it for their constants. ``jnp.zeros``, ``jnp.full``,
+    ``jnp.stack`` or ``jnp.asarray(v, dtype)`` on concrete values each compile a one-operation
+    XLA program the first time a process meets their shape (10-50 ms each, about 30 of them to
+    build a scenario); ``jax.device_put`` of a NumPy array compiles none. The values are the
+    same: these are exact operations (conversions, fills, stacks and slices).
+
+    Args:
+      value: anything ``np.asarray`` takes (Python numbers, nested lists, arrays).
+      dtype: the dtype; ``float`` (the default) is JAX's default floating dtype, float64 with
+        x64 enabled and float32 otherwise, as for ``jnp.asarray(value, dtype=float)``.
+
+    Returns:
+      A strongly typed ``jax.Array`` of ``np.shape(value)``.
+    """
+    return jax.device_put(np.asarray(value, dtype=jax.dtypes.canonicalize_dtype(dtype)))
+
+
+def is_concrete(*values: Any) -> bool:
+    """Whether none of ``values`` is a JAX tracer (so NumPy may compute with them)."""
+    return not any(isinstance(v, jax.core.Tracer) for v in values)
 
 
 def strong_floats(tree: Any) -> Any:

@@ -67,12 +67,14 @@ def test_second_call_with_new_values_does_not_recompile():
 
 
 def test_leaves_written_weakly_typed_share_the_compiled_program():
-    """S1 and S2 differ in values only, but S1's disturbance leaves are written ``jnp.asarray(0.4)``
-    (weakly typed) where S2's are zeros, and the reverse: one compiled program for both, and for
-    a leaf set from a Python float, a weak array or a NumPy float."""
+    """S1 and S2 differ in values only; with S1's disturbance leaves written ``jnp.asarray(0.4)``
+    (weakly typed, as a user may write them; the scenarios build strongly typed leaves) where
+    S2's are strongly typed zeros: one compiled program for both, and for a leaf set from a
+    Python float, a weak array or a NumPy float."""
     _, cfg = scenario("s1", horizon=0.052)  # a config no other test uses
     fn = smojax.compile(cfg, batched=True)
     p1, p2 = scenario("s1")[0], scenario("s2")[0]
+    p1 = p1._replace(theta=p1.theta._replace(step_amp=jnp.asarray(0.4), step_time=jnp.asarray(2.0)))
     assert {bool(getattr(x, "weak_type", False)) for x in (p1.theta.step_amp, p2.theta.step_amp)} == {True, False}
     r1, r2 = simulate(p1, cfg), simulate(p2, cfg)
     assert fn._cache_size() == 1

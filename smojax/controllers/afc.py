@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from smojax._math import ordered_sum
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, transpose
 from smojax._algebra import Vec2
@@ -61,9 +61,9 @@ class AFCGains(NamedTuple):
 
 def default_gains() -> AFCGains:
     """smojax's AFC gains (docs/baselines.md): lam = 3, Kd = 20, Kp = 100, gamma = 1000, sigma = 1e-4, k_r = 5."""
-    f = lambda v: jnp.full(2, v)  # noqa: E731
-    return AFCGains(f(3.0), f(20.0), f(100.0), f(1000.0), f(1e-4), f(5.0), jnp.asarray(0.05),
-                    jnp.asarray(2 * jnp.pi / (N_MF - 1)), jnp.asarray(1e-3))
+    f = lambda v: host_array([v, v])  # noqa: E731  (built on the host: no XLA program to compile)
+    return AFCGains(f(3.0), f(20.0), f(100.0), f(1000.0), f(1e-4), f(5.0), host_array(0.05),
+                    host_array(2 * np.pi / (N_MF - 1)), host_array(1e-3))
 
 
 def basis(q: Array, width) -> Array:

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from smojax._math import ordered_sum
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, transpose
 from smojax._algebra import Vec2, vec, zeros_vec
@@ -75,8 +75,8 @@ class NACState(NamedTuple):
 
 def default_gains() -> NACGains:
     """smojax's NAC gains (docs/baselines.md): lam = 3, Kd = 20, Kp = 100, gamma_d = 5, gamma_k = 0.01, gamma_b = 20."""
-    f = lambda v: jnp.full(2, v)  # noqa: E731
-    return NACGains(f(3.0), f(20.0), f(100.0), f(5.0), f(0.01), f(20.0), jnp.asarray(1e-3))
+    f = lambda v: host_array([v, v])  # noqa: E731  (built on the host: no XLA program to compile)
+    return NACGains(f(3.0), f(20.0), f(100.0), f(5.0), f(0.01), f(20.0), host_array(1e-3))
 
 
 def init(g: NACGains, m: Measurements, ctx: Context) -> NACState:

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, other, transpose
 from smojax._algebra import zeros_vec
@@ -37,7 +37,7 @@ class PDGains(NamedTuple):
 
 def default_gains() -> PDGains:
     """Kp = 1000 N/m (task), Kp_joint = 50 N m/rad, Kd = 50 N m s/rad (docs/baselines.md)."""
-    return PDGains(jnp.full(2, 1000.0), jnp.full(2, 50.0), jnp.full(2, 50.0))
+    return PDGains(host_array([1000.0, 1000.0]), host_array([50.0, 50.0]), host_array([50.0, 50.0]))
 
 
 def torque(g: PDGains, m: Measurements, z: Array, ctx: Context) -> tuple[Array, Array]:

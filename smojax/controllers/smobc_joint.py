@@ -35,7 +35,7 @@ import jax.numpy as jnp
 
 from smojax._algebra import Vec2, zeros_vec
 from smojax._math import phi, phi_and_prime, pow_explog, spow
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import matvec, other, phi_and_prime_c, spow_c
 from smojax.controllers.protocol import ComponentLaw, Context, Controller, Measurements, View
@@ -64,7 +64,8 @@ class JointGains(NamedTuple):
 def paper_gains() -> JointGains:
     """Section 4.1's k1 = 0.05, k2 = 6, k3 = 4, p2/q2 = 17/47; lambda = 0.01 rad, Tf = 1 ms (smojax's)."""
     return JointGains(
-        jnp.full(2, 0.05), jnp.full(2, 6.0), jnp.full(2, 4.0), jnp.asarray(17.0 / 47.0), jnp.asarray(0.01), jnp.asarray(1e-3)
+        host_array([0.05, 0.05]), host_array([6.0, 6.0]), host_array([4.0, 4.0]), host_array(17.0 / 47.0), host_array(0.01),
+        host_array(1e-3),
     )
 
 

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from smojax._algebra import zeros_vec
 from smojax._math import phi_and_prime, spow, ssign
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
 from smojax.controllers._common import (
     dls_inverse,
@@ -80,13 +80,13 @@ class TaskGains(NamedTuple):
 def default_gains() -> TaskGains:
     """smojax's task gains (the paper gives none): k4c = 1, k5 = 20, k6 = 1, 3/5, 1 cm, rho = 1e-3 m."""
     return TaskGains(
-        jnp.full(2, 1.0),
-        jnp.full(2, 20.0),
-        jnp.full(2, 1.0),
-        jnp.asarray(3.0 / 5.0),
-        jnp.asarray(0.01),
-        jnp.asarray(1e-3),
-        jnp.asarray(1e-3),
+        host_array([1.0, 1.0]),
+        host_array([20.0, 20.0]),
+        host_array([1.0, 1.0]),
+        host_array(3.0 / 5.0),
+        host_array(0.01),
+        host_array(1e-3),
+        host_array(1e-3),
     )
 
 

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from smojax._algebra import Vec2
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import NONNEG, POSITIVE, leaf_rules
 from smojax.engine.state import Diagnostics
 
@@ -59,8 +59,8 @@ class Bands(NamedTuple):
 
 def default_bands() -> Bands:
     return Bands(
-        jnp.asarray(1.0), jnp.asarray(1e-3), jnp.asarray(0.0), jnp.asarray(1.0), jnp.asarray(200.0),
-        jnp.asarray(0.1), jnp.asarray(1e-4), jnp.asarray(1e-3),
+        host_array(1.0), host_array(1e-3), host_array(0.0), host_array(1.0), host_array(200.0),
+        host_array(0.1), host_array(1e-4), host_array(1e-3),
     )
 
 

@@ -13,9 +13,9 @@ import math
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 
-from smojax._types import DTYPES, Array
+from smojax._types import DTYPES, Array, host_array
 from smojax._rules import FREE, leaf_rules
 from smojax.controllers import get_controller, registered
 from smojax.engine.codegen import CODEGENS
@@ -297,7 +297,7 @@ def default_params() -> Params:
     ``gains`` holds the defaults of every controller registered at the time of the call.
     """
     local, remote = paper_robots()
-    z = jnp.zeros((2, 2))
+    z = host_array(np.zeros((2, 2)))
     return Params(
         robot=stack_pair(local, remote),
         unc=default_uncertainty(),

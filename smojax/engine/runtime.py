@@ -227,10 +227,10 @@ def use_compile_cache(path: str | None = None, min_compile_s: float = 0.0) -> st
 
     JAX keys every entry by the program, the JAX/jaxlib versions and the device, so one
     directory serves several machines of different kinds without mixing them up. By default
-    every program is kept, the small ones too: building a scenario's parameters runs about 30
-    operations one by one, each its own program of 10-50 ms to compile, which a fresh process
-    otherwise compiles again every time (``smojax.scenario("s1")``: about 1 s in a fresh
-    process, 0.3-0.4 s with them read from the cache; ``python benchmarks/cli_start.py``).
+    every program is kept, the small ones too: a one-operation program (``jnp`` on concrete
+    values outside ``jit``) takes 10-50 ms to compile, which a fresh process otherwise pays
+    again every time. smojax's own parameter constructors compile none (they build on the
+    host: :func:`smojax._types.host_array`); a user's eager ``jnp`` code may.
 
     Args:
       path: the cache directory (created if needed).

@@ -23,8 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax._types import strong_floats
-from smojax.physics.model import inverse_kinematics
+from smojax._types import host_array, strong_floats
 from smojax.engine.params import InitialState, Params, SimConfig, default_params
 from smojax.physics.robots import Robot, stack_pair, unstack_pair
 from smojax.physics.uncertainty import paper_human_force, theta_s1, theta_s2
@@ -54,15 +53,62 @@ def place_bases(local: Robot, remote: Robot, xa0, xb0) -> tuple[np.ndarray, np.n
     return bases[0], bases[1]
 
 
+def initial_joint_angles(l1, l2, base, x, elbow=1.0) -> np.ndarray:
+    """The joint angles that put an arm's end effector at ``x``, computed on the host by NumPy.
+
+    :func:`smojax.physics.model.inverse_kinematics`'s formula, for the initial states that
+    :func:`task_initial_state` and a sweep's initial-position axes build: run by JAX on
+    concrete values it compiled its dozen operations one by one, each an XLA program of its own
+    (about 0.5 s of a fresh process's ``scenario("s1")``). Always evaluated on one-axis
+    batches, so that a scenario's initial state and a sweep setting's with the same ``x`` get
+    the same bits (NumPy's vectorised loops and its scalar path may round differently).
+
+    Args:
+      l1, l2: (n,) link lengths [m].
+      base: (n, 2) base positions [m].
+      x: (n, 2) end-effector targets in the common task frame [m].
+      elbow: +1 or -1, the sign of ``q2``.
+
+    Returns:
+      (n, 2) joint angles [rad], float64; NaN where ``x`` lies outside the reach annulus.
+    """
+    l1, l2 = np.asarray(l1, np.float64).reshape(-1), np.asarray(l2, np.float64).reshape(-1)
+    p = np.asarray(x, np.float64).reshape(-1, 2) - np.asarray(base, np.float64).reshape(-1, 2)
+    px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])  # every operand contiguous, for one code path
+    l1, l2 = np.ascontiguousarray(l1), np.ascontiguousarray(l2)
+    r2 = px * px + py * py
+    with np.errstate(invalid="ignore"):
+        q2 = elbow * np.arccos((r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2))
+    q1 = np.arctan2(py, px) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    return np.stack([q1, q2], axis=-1)
+
+
+def initial_positions(l1, l2, base, q) -> np.ndarray:
+    """The end-effector positions at joint angles ``q``, computed on the host by NumPy
+    (:func:`smojax.physics.model.end_effector`'s formula; see :func:`initial_joint_angles`).
+
+    Args:
+      l1, l2: (n,) link lengths [m]. base: (n, 2) base positions [m]. q: (n, 2) joint angles [rad].
+
+    Returns:
+      (n, 2) positions in the common task frame [m], float64.
+    """
+    l1, l2 = (np.ascontiguousarray(np.asarray(v, np.float64).reshape(-1)) for v in (l1, l2))
+    q = np.asarray(q, np.float64).reshape(-1, 2)
+    a, b = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 0] + q[:, 1])
+    fk = np.stack([l1 * np.cos(a) + l2 * np.cos(b), l1 * np.sin(a) + l2 * np.sin(b)], axis=-1)
+    return np.asarray(base, np.float64).reshape(-1, 2) + fk
+
+
 def task_initial_state(robot: Robot, xa0, xb0, elbow=(1.0, 1.0)) -> tuple[Robot, InitialState]:
-    """Robots with bases placed and the joint configuration that reaches ``X_i(0)``."""
+    """Robots with bases placed and the joint configuration that reaches ``X_i(0)`` (host-side)."""
     local, remote = unstack_pair(robot)
     ba, bb = place_bases(local, remote, xa0, xb0)
-    local = local._replace(base=jnp.asarray(ba))
-    remote = remote._replace(base=jnp.asarray(bb))
-    qa = inverse_kinematics(local, jnp.asarray(xa0, float), elbow[0])
-    qb = inverse_kinematics(remote, jnp.asarray(xb0, float), elbow[1])
-    return stack_pair(local, remote), InitialState(jnp.stack([qa, qb]), jnp.zeros((2, 2)))
+    q0 = np.concatenate([initial_joint_angles(r.l1, r.l2, b, x, e)
+                         for r, b, x, e in ((local, ba, xa0, elbow[0]), (remote, bb, xb0, elbow[1]))])
+    local = local._replace(base=host_array(ba))
+    remote = remote._replace(base=host_array(bb))
+    return stack_pair(local, remote), InitialState(host_array(q0), host_array(np.zeros((2, 2))))
 
 
 def scenario(name: str, **config_overrides) -> tuple[Params, SimConfig]:
@@ -79,8 +125,8 @@ def scenario(name: str, **config_overrides) -> tuple[Params, SimConfig]:
         raise ValueError(f"scenario: got {name!r}; allowed: {', '.join(SCENARIOS)}")
     p = default_params()
     if name == "joint":
-        q0 = jnp.array([[-jnp.pi / 3, jnp.pi / 3], [0.0, 0.0]])
-        p = p._replace(init=InitialState(q0, jnp.zeros((2, 2))))
+        q0 = host_array([[-np.pi / 3, np.pi / 3], [0.0, 0.0]])
+        p = p._replace(init=InitialState(q0, host_array(np.zeros((2, 2)))))
         cfg = dict(controller="smobc_joint")
     else:
         xa0, xb0 = TASK_X0[name]

@@ -41,7 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import NONNEG, POSITIVE, PROBABILITY, leaf_rules
 
 
@@ -76,9 +76,9 @@ class Impairments(NamedTuple):
 
 
 def no_impairments() -> Impairments:
-    z2 = jnp.zeros(2)
-    z = jnp.asarray(0.0)
-    return Impairments(z2, z2, z2, z2, z, z, z, z, jnp.asarray(jnp.inf), z)
+    z2 = host_array([0.0, 0.0])
+    z = host_array(0.0)
+    return Impairments(z2, z2, z2, z2, z, z, z, z, host_array(float("inf")), z)
 
 
 class Packet(NamedTuple):

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from smojax._math import solve2, spow, spow_and_gain, ssign, ssign_gain
-from smojax._types import Array
+from smojax._types import Array, host_array
 from smojax._rules import EXPONENT, NONNEG, POSITIVE, leaf_rules
 
 _GAIN_FLOOR = 1e-30  # floor of |x| inside frozen gains of power/sign terms
@@ -68,12 +68,13 @@ class KinObsGains(NamedTuple):
 
 def paper_smo_gains() -> SMOGains:
     """Section 4.1: K = 1700, b1 = 18, b2 = 3.5, p1/q1 = 17/23; mu = 1e-3 (smojax's)."""
-    return SMOGains(jnp.full(2, 1700.0), jnp.full(2, 18.0), jnp.full(2, 3.5), jnp.asarray(17.0 / 23.0), jnp.asarray(1e-3))
+    return SMOGains(host_array([1700.0, 1700.0]), host_array([18.0, 18.0]), host_array([3.5, 3.5]), host_array(17.0 / 23.0),
+                    host_array(1e-3))
 
 
 def default_kobs_gains() -> KinObsGains:
     """smojax's kinematic-observer gains (not given in the paper): k4 = 10, c4 = 0.5, 3/5."""
-    return KinObsGains(jnp.full(2, 10.0), jnp.full(2, 0.5), jnp.asarray(3.0 / 5.0), jnp.asarray(1e-3))
+    return KinObsGains(host_array([10.0, 10.0]), host_array([0.5, 0.5]), host_array(3.0 / 5.0), host_array(1e-3))
 
 
 def _col(x):

@@ -12,8 +12,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from smojax._types import Array
+from smojax._types import Array, host_array, is_concrete
 from smojax._rules import FREE, POSITIVE, leaf_rules
 
 
@@ -53,7 +54,7 @@ class Robot(NamedTuple):
 
 
 def _robot(m1, m2, l1, l2, l3, I1, I2, eps1, eps2, grav, base=(0.0, 0.0)) -> Robot:
-    f = lambda v: jnp.asarray(v, dtype=float)  # noqa: E731
+    f = host_array
     return Robot(f(m1), f(m2), f(l1), f(l2), f(l3), f(I1), f(I2), f(eps1), f(eps2), f(grav), f(base))
 
 
@@ -69,13 +70,27 @@ def paper_robots() -> tuple[Robot, Robot]:
 
 
 def stack_pair(local: Robot, remote: Robot) -> Robot:
-    """Stack two robots leaf-wise into one PyTree with a leading axis of size 2."""
-    return jax.tree_util.tree_map(lambda a, b: jnp.stack([jnp.asarray(a), jnp.asarray(b)]), local, remote)
+    """Stack two robots leaf-wise into one PyTree with a leading axis of size 2.
+
+    Concrete leaves are stacked by NumPy (the same values and dtype as ``jnp.stack``, without
+    compiling an XLA program per shape: :func:`smojax._types.host_array`); traced ones by JAX.
+    """
+
+    def stack(a, b):
+        if not is_concrete(a, b):
+            return jnp.stack([jnp.asarray(a), jnp.asarray(b)])
+        return host_array(np.stack([np.asarray(a), np.asarray(b)]), jnp.result_type(a, b))
+
+    return jax.tree_util.tree_map(stack, local, remote)
 
 
 def unstack_pair(pair: Robot) -> tuple[Robot, Robot]:
-    """Inverse of :func:`stack_pair`."""
-    return (jax.tree_util.tree_map(lambda x: x[0], pair), jax.tree_util.tree_map(lambda x: x[1], pair))
+    """Inverse of :func:`stack_pair` (concrete leaves sliced by NumPy, as there)."""
+
+    def take(i):
+        return lambda x: host_array(np.asarray(x)[i], x.dtype) if is_concrete(x) else x[i]
+
+    return (jax.tree_util.tree_map(take(0), pair), jax.tree_util.tree_map(take(1), pair))
 
 
 def dynamic_params(robot: Robot) -> Array:

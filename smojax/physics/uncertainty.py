@@ -28,7 +28,7 @@ import numpy as np
 
 from smojax import _elementary
 from smojax._math import ordered_sum
-from smojax._types import Array
+from smojax._types import Array, host_array, is_concrete
 from smojax._rules import FREE, NONNEG, POSITIVE, RELATIVE, leaf_rules
 
 
@@ -120,8 +120,8 @@ class Wall(NamedTuple):
 
 def no_uncertainty() -> Uncertainty:
     """All uncertainty terms zero (the nominal plant)."""
-    z2, z22 = jnp.zeros(2), jnp.zeros((2, 2))
-    return Uncertainty(z2, z2, z22, z22, jnp.full(2, 0.01), z22, z22, z22, z2, z2, z22, z22, z2)
+    z2, z22 = host_array(np.zeros(2)), host_array(np.zeros((2, 2)))
+    return Uncertainty(z2, z2, z22, z22, host_array(np.full(2, 0.01)), z22, z22, z22, z2, z2, z22, z22, z2)
 
 
 def default_uncertainty() -> Uncertainty:
@@ -131,39 +131,41 @@ def default_uncertainty() -> Uncertainty:
     a 0.5 N m disturbance at 1 rad/s, nominal link lengths +5 % (l1) and -5 % (l2).
     """
     return Uncertainty(
-        rel_H=jnp.full(2, 0.05),
-        rel_C=jnp.full(2, 0.05),
-        viscous=jnp.full((2, 2), 0.2),
-        coulomb=jnp.full((2, 2), 0.1),
-        coulomb_vel=jnp.full(2, 0.01),
-        dist_amp=jnp.full((2, 2), 0.5),
-        dist_freq=jnp.full((2, 2), 1.0),
-        dist_phase=jnp.array([[0.0, 0.5], [1.0, 1.5]]),
-        rel_l1=jnp.full(2, 0.05),
-        rel_l2=jnp.full(2, -0.05),
-        rel_m=jnp.zeros((2, 2)),
-        rel_I=jnp.zeros((2, 2)),
-        rel_lc2=jnp.zeros(2),
+        rel_H=host_array(np.full(2, 0.05)),
+        rel_C=host_array(np.full(2, 0.05)),
+        viscous=host_array(np.full((2, 2), 0.2)),
+        coulomb=host_array(np.full((2, 2), 0.1)),
+        coulomb_vel=host_array(np.full(2, 0.01)),
+        dist_amp=host_array(np.full((2, 2), 0.5)),
+        dist_freq=host_array(np.full((2, 2), 1.0)),
+        dist_phase=host_array([[0.0, 0.5], [1.0, 1.5]]),
+        rel_l1=host_array(np.full(2, 0.05)),
+        rel_l2=host_array(np.full(2, -0.05)),
+        rel_m=host_array(np.zeros((2, 2))),
+        rel_I=host_array(np.zeros((2, 2))),
+        rel_lc2=host_array(np.zeros(2)),
     )
 
 
 def no_theta() -> ThetaScenario:
-    z = jnp.zeros(())
+    z = host_array(0.0)
     return ThetaScenario(z, z, z, z, z)
 
 
 def theta_s1() -> ThetaScenario:
     """S1: ``Theta_s1 = 0.4`` for ``t >= 2`` s."""
-    return ThetaScenario(jnp.asarray(0.4), jnp.asarray(2.0), jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
+    h = host_array
+    return ThetaScenario(h(0.4), h(2.0), h(0.0), h(0.0), h(0.0))
 
 
 def theta_s2() -> ThetaScenario:
     """S2: ``Theta_s2 = 0.03 sin(0.5 pi t + 0.7)``."""
-    return ThetaScenario(jnp.zeros(()), jnp.zeros(()), jnp.asarray(0.03), jnp.asarray(0.5 * jnp.pi), jnp.asarray(0.7))
+    h = host_array
+    return ThetaScenario(h(0.0), h(0.0), h(0.03), h(0.5 * np.pi), h(0.7))
 
 
 def no_human_force(windows: int = 3) -> HumanForce:
-    return HumanForce(jnp.zeros(windows), jnp.zeros(windows), jnp.zeros((windows, 2)))
+    return HumanForce(host_array(np.zeros(windows)), host_array(np.zeros(windows)), host_array(np.zeros((windows, 2))))
 
 
 def paper_human_force(magnitude: float = 1.0) -> HumanForce:
@@ -171,14 +173,17 @@ def paper_human_force(magnitude: float = 1.0) -> HumanForce:
 
     The paper gives neither magnitude nor direction; see docs/paper-notes.md, P14.
     """
-    t_on = jnp.array([5.0, 15.0, 20.0])
-    t_off = jnp.array([10.0, 17.0, 22.0])
-    dirs = jnp.array([[1.0, 0.0], [0.0, -1.0], [-1.0, 1.0]])
-    return HumanForce(t_on, t_off, magnitude * dirs)
+    t_on = host_array([5.0, 15.0, 20.0])
+    t_off = host_array([10.0, 17.0, 22.0])
+    dirs = [[1.0, 0.0], [0.0, -1.0], [-1.0, 1.0]]
+    if not is_concrete(magnitude):
+        return HumanForce(t_on, t_off, magnitude * jnp.asarray(dirs))
+    return HumanForce(t_on, t_off, host_array(np.asarray(magnitude, t_on.dtype) * np.asarray(dirs, t_on.dtype)))
 
 
 def no_wall() -> Wall:
-    return Wall(jnp.zeros(()), jnp.array([1.0, 0.0]), jnp.asarray(10.0), jnp.asarray(1000.0), jnp.asarray(10.0))
+    h = host_array
+    return Wall(h(0.0), h([1.0, 0.0]), h(10.0), h(1000.0), h(10.0))
 
 
 def friction(unc: Uncertainty, qd: Array) -> Array:

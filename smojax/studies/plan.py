@@ -15,7 +15,6 @@ import math
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from smojax._rules import FREE
@@ -26,8 +25,8 @@ from smojax.engine.metrics import METRICS
 from smojax.engine.codegen import CODEGENS
 from smojax.engine.params import ENGINES, INTEGRATORS, SIGNS, Params, SimConfig
 from smojax.engine.paths import LeafInfo, get_leaf, set_leaf
-from smojax.engine.scenarios import SCENARIOS, scenario
-from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS, end_effector, inverse_kinematics
+from smojax.engine.scenarios import SCENARIOS, initial_joint_angles, initial_positions, scenario
+from smojax.physics.model import CORIOLIS_FORMS, GRAVITY_FORMS
 from smojax.studies import files as cfgmod
 from smojax.studies.files import ConfigError, SweepSpec
 from smojax.studies.plugins import load_plugins
@@ -109,11 +108,6 @@ def _apply(arr: np.ndarray, index: tuple, value, batched: bool) -> np.ndarray:
     else:
         arr[sl] = np.asarray(value, dtype=arr.dtype)
     return arr
-
-
-def _end_effectors(robot, q) -> np.ndarray:
-    """Task positions of (batched) robots at (batched) joint angles, via the model."""
-    return np.asarray(jax.vmap(end_effector)(robot, jnp.asarray(q)))
 
 
 def _file_plugins(path: str) -> list:
@@ -252,7 +246,8 @@ def config_for(sw: Sweep, combo: int) -> SimConfig:
 def _virtual_x(sw: Sweep, rows: np.ndarray, values: dict) -> dict:
     """Task initial positions for ``rows``: base scenario's, then [params], then axes."""
     base = sw.base
-    x0 = _end_effectors(base.robot, base.init.q0)  # (2, 2): robot axis first
+    r = base.robot
+    x0 = initial_positions(r.l1, r.l2, r.base, base.init.q0)  # (2, 2): robot axis first
     xs = {"init.x_a": np.broadcast_to(x0[0], (len(rows), 2)).copy(), "init.x_b": np.broadcast_to(x0[1], (len(rows), 2)).copy()}
     for leaf, index, value in sw.spec.params:
         if leaf in VIRTUAL_LEAVES:
@@ -312,8 +307,7 @@ def build_batch(sw: Sweep, rows: np.ndarray) -> Params:
         q0 = np.array(batch.init.q0, copy=True)
         for i, leaf in enumerate(("init.x_a", "init.x_b")):
             elbow = 1.0 if sw.base.init.q0[i, 1] >= 0 else -1.0
-            robot_i = jax.tree_util.tree_map(lambda v, i=i: jnp.asarray(v[:, i]), r)
-            q0[:, i] = np.asarray(jax.vmap(inverse_kinematics, in_axes=(0, 0, None))(robot_i, jnp.asarray(xs[leaf]), elbow))
+            q0[:, i] = initial_joint_angles(r.l1[:, i], r.l2[:, i], r.base[:, i], xs[leaf], elbow)
         batch = batch._replace(init=batch.init._replace(q0=q0))
     return batch
 
