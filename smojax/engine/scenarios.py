@@ -72,10 +72,9 @@ def initial_joint_angles(l1, l2, base, x, elbow=1.0) -> np.ndarray:
     Returns:
       (n, 2) joint angles [rad], float64; NaN where ``x`` lies outside the reach annulus.
     """
-    l1, l2 = np.asarray(l1, np.float64).reshape(-1), np.asarray(l2, np.float64).reshape(-1)
+    l1, l2 = (np.ascontiguousarray(np.asarray(v, np.float64).reshape(-1)) for v in (l1, l2))
     p = np.asarray(x, np.float64).reshape(-1, 2) - np.asarray(base, np.float64).reshape(-1, 2)
     px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])  # every operand contiguous, for one code path
-    l1, l2 = np.ascontiguousarray(l1), np.ascontiguousarray(l2)
     r2 = px * px + py * py
     with np.errstate(invalid="ignore"):
         q2 = elbow * np.arccos((r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2))
