@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import tempfile
 
 import jax
@@ -7,8 +9,12 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 # The CLI keeps compiled programs on disk; the suite's subprocesses share one cache of their
-# own (never the user's), which also spares them recompiling the same small sweeps.
-os.environ.setdefault("SMOJAX_CACHE_DIR", tempfile.mkdtemp(prefix="smojax-test-cache-"))
+# own (never the user's), which also spares them recompiling the same small sweeps. The process
+# that makes the folder (pytest itself; its xdist workers inherit the variable) removes it at exit.
+if "SMOJAX_CACHE_DIR" not in os.environ:
+    _CACHE_DIR = tempfile.mkdtemp(prefix="smojax-test-cache-")
+    os.environ["SMOJAX_CACHE_DIR"] = _CACHE_DIR
+    atexit.register(shutil.rmtree, _CACHE_DIR, ignore_errors=True)
 # Subprocesses run on one host device unless a test asks for more (tests/test_devices.py checks
 # the default of one per core, and that the count changes no result): every extra device
 # compiles the same program once more, which the suite's many small runs would pay each time.
