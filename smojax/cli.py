@@ -54,7 +54,7 @@ def _devices_arg(p: argparse.ArgumentParser) -> None:
                         "bits depend on the device count); XLA_FLAGS naming --xla_backend_extra_options or "
                         "--xla_cpu_max_isa win")
     p.add_argument("--cpu-loops", choices=("split", "whole"), default="split",
-                   help="how XLA compiles a time loop (smojax.use_cpu_kernels): split (default, XLA's own: each "
+                   help="how XLA compiles a time loop (smojax.use_cpu_kernels): split (default: each "
                         "step's kernels dispatched one by one), whole (the loop as one function: the same results, "
                         "the component form up to 2.2x faster at small batches per device, 1.5-2x the "
                         "compilation time)")

@@ -5,6 +5,8 @@ import tempfile
 
 import jax
 
+from smojax.engine import runtime
+
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
@@ -18,7 +20,11 @@ if "SMOJAX_CACHE_DIR" not in os.environ:
 # Subprocesses run on one host device unless a test asks for more (tests/test_devices.py checks
 # the default of one per core, and that the count changes no result): every extra device
 # compiles the same program once more, which the suite's many small runs would pay each time.
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+# From jaxlib 0.12 XLA compiles large time loops whole by default; the suite runs them split, as
+# the CLI does ("split", smojax.engine.runtime.SPLIT_LOOP_BYTES), so that it tests what users run.
+_SPLIT = (f" --xla_backend_extra_options={runtime.SMALL_LOOP_BYTES}={runtime.SPLIT_LOOP_BYTES}"
+          if runtime.jaxlib_version() >= (0, 12) else "")
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1" + _SPLIT)
 
 
 def pytest_xdist_auto_num_workers(config):

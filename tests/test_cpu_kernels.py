@@ -55,15 +55,21 @@ def _kernels(kind):
     return json.loads(r.stdout)
 
 
+# From jaxlib 0.12 the default loops ("split") set XLA's small-loop threshold (runtime.SPLIT_LOOP_BYTES).
+_SPLIT = [f"{runtime.SMALL_LOOP_BYTES}={runtime.SPLIT_LOOP_BYTES}"] if runtime.jaxlib_version() >= (0, 12) else []
+
+
 def test_each_kind_sets_its_flags_and_fused_kernels_compute_shared_values_once():
     plain, fma = _kernels("plain"), _kernels("fused-fma")
-    assert plain == ["plain", 0, 3, ""]  # one output per kernel, the sine in each of three
+    # one output per kernel, the sine in each of three
+    assert plain == ["plain", 0, 3, f"--xla_backend_extra_options={_SPLIT[0]}" if _SPLIT else ""]
     assert fma[0] == "fused-fma" and fma[1] >= 1 and fma[2] == 1  # several outputs, the sine once
-    assert fma[3] == f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION}"
+    extra = f"--xla_backend_extra_options={','.join([runtime.MULTI_OUTPUT_FUSION] + _SPLIT)}"
+    assert fma[3] == extra
     fused = _kernels("fused")
     if X86:
         assert fused[0] == "fused" and fused[1] >= 1 and fused[2] == 1
-        assert fused[3] == f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION} --xla_cpu_max_isa=AVX"
+        assert fused[3] == f"{extra} --xla_cpu_max_isa=AVX"
     else:  # FMA cannot be switched off: the reproducible kernels are XLA's defaults
         assert fused == plain
 
@@ -199,7 +205,8 @@ def _loops(kind, loops):
 
 def test_whole_loops_compile_a_time_loop_as_one_function_and_combine_with_fusion():
     whole = f"{runtime.SMALL_LOOP_BYTES}={runtime.WHOLE_LOOP_BYTES}"
-    assert _loops("plain", "split") == ["plain", "split", False, ""]
+    # from jaxlib 0.12 XLA's own threshold compiles such a loop whole, and "split" sets it to 1 KiB
+    assert _loops("plain", "split") == ["plain", "split", False, f"--xla_backend_extra_options={_SPLIT[0]}" if _SPLIT else ""]
     assert _loops("plain", "whole") == ["plain", "whole", True, f"--xla_backend_extra_options={whole}"]
     assert _loops("fused-fma", "whole") == [
         "fused-fma", "whole", True, f"--xla_backend_extra_options={runtime.MULTI_OUTPUT_FUSION},{whole}"]

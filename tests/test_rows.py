@@ -77,7 +77,8 @@ def test_tile_shape_covers_the_rows_in_equal_tiles_of_bounded_size(n_rows):
     assert n * per >= n_rows > (n - 1) * per  # every row in a tile, no tile only padding
     assert rows.spread(per)
     if n_rows <= 48:  # a small batch is one pass, one row longer where its arrays would collide
-        assert (n, per) == (1, n_rows if rows.spread(n_rows) else n_rows + 1)
+        m = max(n_rows, rows.MIN_ROWS)  # and two rows at the least under jaxlib 0.12
+        assert (n, per) == (1, m if rows.spread(m) else m + 1)
     else:
         assert 24 <= per <= 40
         best = min(-(-n_rows // q) * q for q in range(24, 41) if rows.spread(q))
@@ -123,18 +124,21 @@ def test_in_rows_in_tiles_equals_one_pass(monkeypatch):
 
 
 def test_a_run_in_tiles_gives_the_bits_of_one_pass(monkeypatch):
-    """The component form's batch of three rows, as one pass and as three tiles of one row."""
+    """The component form's batch of three rows, as one pass and as three tiles of one row
+    (under jaxlib 0.12, where a tile holds two rows at the least, six rows and tiles of two)."""
+    m = rows.MIN_ROWS
     p, c = smojax.scenario("s1", horizon=0.05, dt=1e-3, engine="components")
     rng = np.random.default_rng(3)
-    pb = smojax.broadcast_params(p, 2 * rows.WIDTH + 5)
+    pb = smojax.broadcast_params(p, (3 * m - 1) * rows.WIDTH + 5)
     q0 = pb.init.q0 + 0.05 * rng.normal(size=pb.init.q0.shape)  # a different setting in every place
     pb = pb._replace(init=pb.init._replace(q0=q0))
     monkeypatch.setattr(smojax.engine.runtime, "available_cores", lambda: 1)  # tiles of TILE_ROWS rows
     smojax.engine.simulate._cached.cache_clear()
     one = smojax.simulate_batch(pb, c)
-    monkeypatch.setattr(rows, "_ONE_TILE", 1)
-    monkeypatch.setattr(rows, "_TILE_RANGE", (1, 1))
-    monkeypatch.setattr(rows, "TILE_ROWS", 1)
+    monkeypatch.setattr(rows, "_ONE_TILE", m)
+    monkeypatch.setattr(rows, "_TILE_RANGE", (m, m))
+    monkeypatch.setattr(rows, "TILE_ROWS", m)
+    assert rows.tile_shape(3 * m) == (3, m)
     smojax.engine.simulate._cached.cache_clear()  # the programs above were built in one pass
     try:
         tiled = smojax.simulate_batch(pb, c)
@@ -169,8 +173,8 @@ def test_the_rows_per_kernel_are_known_while_the_batch_is_traced(monkeypatch):
     monkeypatch.setattr(rows, "_ONE_TILE", 1)
     monkeypatch.setattr(rows, "_TILE_RANGE", (1, 1))
     monkeypatch.setattr(rows, "TILE_ROWS", 1)
-    rows.in_rows(fn)(jnp.ones(3 * rows.WIDTH + 1))  # four tiles of one row
-    assert seen == [3, 1] and rows.rows_per_kernel() is None
+    rows.in_rows(fn)(jnp.ones(3 * rows.WIDTH + 1))  # four tiles of one row (two of two under jaxlib 0.12)
+    assert seen == [3, rows.MIN_ROWS] and rows.rows_per_kernel() is None
 
 
 def test_held_logarithms_keep_every_bit(monkeypatch):
@@ -274,6 +278,10 @@ def test_the_loop_of_a_small_batch_holds_no_array_over_512_bytes(n, dtype, row):
     simulate._scan_steps)."""
     from smojax.engine import simulate
 
+    width = 8 if dtype == "float64" else 4
+    if rows.MIN_ROWS * rows.WIDTH * width > 512:
+        pytest.skip(f"under this jaxlib a batch runs {rows.MIN_ROWS} rows at the least (rows.MIN_ROWS): "
+                    f"{rows.MIN_ROWS * rows.WIDTH * width} bytes per array")
     pb, c = _spread_s1(n, dtype, horizon=0.3)
     simulate._cached.cache_clear()
     shapes = _loop_arrays(smojax.compile(c, batched=True).lower(pb).compile().as_text())

@@ -41,6 +41,13 @@ batch's) are never a number whose arrays are a multiple of 4096 bytes (:func:`sp
 runs one padded row more). A row's bits do not depend on the number of rows beside it, so the
 tiles and the padded rows give the same bits as one pass.
 
+Under jaxlib 0.12 and later, XLA generates a kernel over one row, ``(1, 64)``, otherwise than
+over two rows or more, and the bits of a one-row batch differ from those of the same settings
+among more (docs/performance.md, "JAX 0.11 and 0.12"). There every batch and tile holds at
+least :data:`MIN_ROWS` = 2 rows (a batch of up to 64 settings runs a padded second row), which
+restores the guarantee at twice the work for such batches; under earlier jaxlibs one row gives
+the bits of many and :data:`MIN_ROWS` is 1.
+
 Applies to the component form with ``codegen = "reproducible"`` on a CPU
 (:func:`applies`); the reference form's bits do not depend on places (its pairs sit in the
 minor axes), and off the CPU or with ``codegen = "xla"`` no bit-for-bit claim is made.
@@ -55,7 +62,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from smojax.engine import axes, codegen
+from smojax.engine import axes, codegen, runtime
 
 WIDTH = 64  # real places per row, every row of every batch (a multiple of every vector width of XLA's CPU code)
 TILE_ROWS = 32  # rows per tile (2048 settings) that a large batch is run in, one tile after another
@@ -63,6 +70,7 @@ _TILE_RANGE = (24, 40)  # the rows per tile allowed around TILE_ROWS, to pad as 
 _ONE_TILE = 48  # up to this many rows (3072 settings), a batch is one tile
 _WAY_BYTES = 4096  # one way of a 32 KiB, 8-way L1 data cache (64 sets of 64-byte lines): arrays of a multiple collide
 _KERNEL_ROWS = contextvars.ContextVar("smojax_rows_per_kernel", default=None)
+MIN_ROWS = 2 if runtime.jaxlib_version() >= (0, 12) else 1  # rows a batch or tile holds at least (see above)
 
 
 def rows_per_kernel() -> int | None:
@@ -109,7 +117,7 @@ def tile_shape(rows: int, scale: int = 1, float_bytes: int = 8) -> tuple[int, in
     Up to ``48 * scale`` rows, one tile, of one padded row more where the rows' arrays would
     not be :func:`spread`. Above, tiles of ``24 * scale`` to ``40 * scale`` rows whose arrays are
     spread (about ``TILE_ROWS * scale``), all of one size: the size that pads the fewest rows,
-    then the one closest to ``TILE_ROWS * scale``.
+    then the one closest to ``TILE_ROWS * scale``. No tile holds fewer than :data:`MIN_ROWS`.
 
     Args:
       rows: rows of the batch (:func:`row_shape`).
@@ -117,10 +125,11 @@ def tile_shape(rows: int, scale: int = 1, float_bytes: int = 8) -> tuple[int, in
         share a tile's kernels, times 8 bytes over the batch's float size).
       float_bytes: the size of the batch's floats (8 for float64, 4 for float32).
     """
+    rows = max(rows, MIN_ROWS)
     if rows <= _ONE_TILE * scale:
         return 1, rows if spread(rows, float_bytes) else rows + 1
-    lo, hi = _TILE_RANGE
-    sizes = [per for per in range(lo * scale, hi * scale + 1) if spread(per, float_bytes)]
+    lo, hi = (max(r * scale, MIN_ROWS) for r in _TILE_RANGE)
+    sizes = [per for per in range(lo, hi + 1) if spread(per, float_bytes)]
     return min(((-(-rows // per), per) for per in sizes),
                key=lambda t: (t[0] * t[1] - rows, abs(t[1] - TILE_ROWS * scale)))
 

@@ -19,6 +19,7 @@ import re
 import warnings
 
 import jax
+import jaxlib
 
 _FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
 _EXTRA = re.compile(r"--xla_backend_extra_options=(\S*)")
@@ -26,10 +27,23 @@ _ISA = re.compile(r"--xla_cpu_max_isa=(\S+)")
 MULTI_OUTPUT_FUSION = "xla_cpu_use_multi_output_fusion"  # an entry of XLA's backend extra options
 SMALL_LOOP_BYTES = "xla_cpu_small_while_loop_byte_threshold"  # another: loops below it are compiled whole
 WHOLE_LOOP_BYTES = 1 << 50  # the threshold of ``loops="whole"``: every loop (its bytes accessed per pass are below)
+SPLIT_LOOP_BYTES = 1024  # the threshold of ``loops="split"`` where XLA's own is higher (jaxlib 0.12 and later)
 CPU_KERNELS = ("fused", "fused-fma", "plain")
 CPU_LOOPS = ("split", "whole")
 _NO_FMA_ISAS = ("SSE4_2", "AVX")  # XLA's x86 ISA levels below AVX2, which brings FMA
 _X86 = ("x86_64", "amd64", "x86", "i686", "i386")
+
+
+def jaxlib_version() -> tuple[int, int]:
+    """jaxlib's ``(major, minor)`` version."""
+    major, minor = (re.match(r"\d*", p).group() or "0" for p in (jaxlib.__version__.split(".") + ["0"])[:2])
+    return int(major), int(minor)
+
+
+def _xla_hoists_large_loops() -> bool:
+    """Whether XLA's own small-loop threshold compiles large loops whole: from jaxlib 0.12 a
+    time loop of 16 MiB is (tests/test_cpu_kernels.py); before, loops of 1 KiB and more were split."""
+    return jaxlib_version() >= (0, 12)
 
 
 def available_cores() -> int:
@@ -110,8 +124,8 @@ def _flag_loops(flags: str) -> str:
     value = _extra_options(flags).get(SMALL_LOOP_BYTES, "")
     try:
         return "whole" if int(value) >= WHOLE_LOOP_BYTES else "split"
-    except ValueError:  # unset (XLA's default, 1 KiB: only the tiniest loops) or not a number
-        return "split"
+    except ValueError:  # unset or not a number: XLA's default (1 KiB before jaxlib 0.12: only the tiniest loops)
+        return "whole" if _xla_hoists_large_loops() and value == "" else "split"
 
 
 def cpu_kernels() -> str:
@@ -159,7 +173,9 @@ def use_cpu_kernels(kind: str = "plain", loops: str = "split") -> str:
 
     * ``"split"`` (the default): XLA's runtime runs each step's kernels one by one, a few
       microseconds of dispatch each (30-50 us per step of the component form), and splits a
-      large kernel over the device's threads.
+      large kernel over the device's threads. XLA's own threshold did this for loops of 1 KiB
+      and more before jaxlib 0.12; from 0.12 its threshold compiles them whole, and ``"split"``
+      sets it to 1 KiB (:data:`SPLIT_LOOP_BYTES`).
     * ``"whole"``: every loop is compiled as one function (XLA's small-loop hoisting with its
       byte threshold raised above any loop): no dispatch inside the loop, the same kernels, the
       same bits (every shipped sweep and ``benchmarks/sweep_10k.toml`` compared, and
@@ -200,11 +216,14 @@ def use_cpu_kernels(kind: str = "plain", loops: str = "split") -> str:
         return _flag_kernels(flags)
     if kind == "fused" and platform.machine().lower() not in _X86:
         kind = "plain"  # FMA stays on elsewhere, and with it the dependence on how kernels group
+    threshold = WHOLE_LOOP_BYTES if loops == "whole" else SPLIT_LOOP_BYTES if _xla_hoists_large_loops() else None
     options = ([MULTI_OUTPUT_FUSION] if kind != "plain" else []) + (
-        [f"{SMALL_LOOP_BYTES}={WHOLE_LOOP_BYTES}"] if loops == "whole" else [])
+        [f"{SMALL_LOOP_BYTES}={threshold}"] if threshold is not None else [])
     if not options:
         return "plain"
     if _backends_started():
+        if kind == "plain" and loops == "split":  # XLA's own loops; nothing asked beyond the defaults
+            return "plain"
         asked = ", ".join(f"{a}={v!r}" for a, v in (("kind", kind), ("loops", loops)) if v not in ("plain", "split"))
         warnings.warn(f"cpu kernels: JAX's backends have started, so XLA_FLAGS are read already; "
                       f"call smojax.use_cpu_kernels({asked}) before the first JAX computation", stacklevel=2)
