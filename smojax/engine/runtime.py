@@ -121,11 +121,13 @@ def _flag_kernels(flags: str) -> str:
 
 def _flag_loops(flags: str) -> str:
     """The time loops that ``XLA_FLAGS`` text ``flags`` asks for (one of :data:`CPU_LOOPS`)."""
-    value = _extra_options(flags).get(SMALL_LOOP_BYTES, "")
+    value = _extra_options(flags).get(SMALL_LOOP_BYTES)
+    if value is None:  # XLA's own threshold: 1 KiB before jaxlib 0.12 (only the tiniest loops), above any loop from 0.12
+        return "whole" if _xla_hoists_large_loops() else "split"
     try:
         return "whole" if int(value) >= WHOLE_LOOP_BYTES else "split"
-    except ValueError:  # unset or not a number: XLA's default (1 KiB before jaxlib 0.12: only the tiniest loops)
-        return "whole" if _xla_hoists_large_loops() and value == "" else "split"
+    except ValueError:  # not a number
+        return "split"
 
 
 def cpu_kernels() -> str:
