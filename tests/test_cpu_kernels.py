@@ -153,7 +153,16 @@ def _sweep(tmp_path, name, *extra, file="s.toml"):
     return open_results(str(out))
 
 
-def test_fused_kernels_keep_the_guarantees_and_differ_from_plain_in_rounding_only(tmp_path):
+@pytest.fixture(scope="module")
+def default_sweep(tmp_path_factory):
+    """``_SWEEP`` with the CLI's defaults (plain kernels, split loops) on one device: the
+    reference both the fused kernels and the whole loops are compared with."""
+    tmp = tmp_path_factory.mktemp("default_kernels")
+    (tmp / "s.toml").write_text(_SWEEP)
+    return _sweep(tmp, "default", "--devices", "1")
+
+
+def test_fused_kernels_keep_the_guarantees_and_differ_from_plain_in_rounding_only(tmp_path, default_sweep):
     """``--cpu-kernels fused``: a setting's bits do not depend on the device count, the chunk
     size or the metrics kept (the suite checks the same of the default kind); against the
     default, the same statuses and settling times, and the other metrics as close as the sliding
@@ -165,7 +174,7 @@ def test_fused_kernels_keep_the_guarantees_and_differ_from_plain_in_rounding_onl
     one = _sweep(tmp_path, "one", *fused, "--devices", "1")
     three = _sweep(tmp_path, "three", *fused, "--devices", "3", "--chunk-size", "1")
     keep = _sweep(tmp_path, "keep", *fused, "--devices", "1", file="keep.toml")
-    plain = _sweep(tmp_path, "plain", "--devices", "1")
+    plain = default_sweep
     assert plain.attrs["cpu_kernels"] == "plain" and one.attrs["cpu_kernels"] == ("fused" if X86 else "plain")
     for k in one.data_vars:
         np.testing.assert_array_equal(one[k].values, three[k].values, err_msg=k)
@@ -233,12 +242,12 @@ def test_unknown_loops_are_refused(tmp_path):
     assert r.returncode == 2 and "--cpu-loops: invalid choice: 'one'" in r.stderr
 
 
-def test_whole_loops_give_the_same_bits_as_split_ones(tmp_path):
+def test_whole_loops_give_the_same_bits_as_split_ones(tmp_path, default_sweep):
     """``--cpu-loops whole`` changes how the loop is run, not its arithmetic: the component
     form's sweep gives XLA's default loops' results bit for bit, on one device and on three in
     chunks of one, and the store names the loops."""
     (tmp_path / "s.toml").write_text(_SWEEP)
-    split = _sweep(tmp_path, "split", "--devices", "1")
+    split = default_sweep
     whole = _sweep(tmp_path, "whole", "--cpu-loops", "whole", "--devices", "1")
     three = _sweep(tmp_path, "three", "--cpu-loops", "whole", "--devices", "3", "--chunk-size", "1")
     assert split.attrs["cpu_loops"] == "split" and whole.attrs["cpu_loops"] == "whole"

@@ -123,18 +123,27 @@ def test_in_rows_in_tiles_equals_one_pass(monkeypatch):
         assert np.array_equal(np.asarray(g), np.asarray(w))
 
 
-def test_a_run_in_tiles_gives_the_bits_of_one_pass(monkeypatch):
+@pytest.fixture(scope="module")
+def s1_rows():
+    """S1 in the component form (float64, 0.05 s) over three rows (six under jaxlib 0.12), its
+    two gains spread, run in one pass; and the compiled batched program, whose own cache keeps
+    the programs of the smaller batches the tests run after it (the tests that patch the rows
+    clear smojax's cache of programs, not this function's)."""
+    from smojax.engine import simulate
+
+    pb, c = _spread_s1((3 * rows.MIN_ROWS - 1) * rows.WIDTH + 5, "float64")
+    simulate._cached.cache_clear()  # no program built under another test's patched rows
+    fn = smojax.compile(c, batched=True)
+    return pb, c, fn, jax.tree_util.tree_leaves(fn(pb))
+
+
+def test_a_run_in_tiles_gives_the_bits_of_one_pass(monkeypatch, s1_rows):
     """The component form's batch of three rows, as one pass and as three tiles of one row
     (under jaxlib 0.12, where a tile holds two rows at the least, six rows and tiles of two)."""
     m = rows.MIN_ROWS
-    p, c = smojax.scenario("s1", horizon=0.05, dt=1e-3, engine="components")
-    rng = np.random.default_rng(3)
-    pb = smojax.broadcast_params(p, (3 * m - 1) * rows.WIDTH + 5)
-    q0 = pb.init.q0 + 0.05 * rng.normal(size=pb.init.q0.shape)  # a different setting in every place
-    pb = pb._replace(init=pb.init._replace(q0=q0))
+    pb, c, _, one = s1_rows  # a different setting in every place
+    assert rows.tile_shape(3 * m) == (1, 3 * m)  # the fixture's batch: one pass
     monkeypatch.setattr(smojax.engine.runtime, "available_cores", lambda: 1)  # tiles of TILE_ROWS rows
-    smojax.engine.simulate._cached.cache_clear()
-    one = smojax.simulate_batch(pb, c)
     monkeypatch.setattr(rows, "_ONE_TILE", m)
     monkeypatch.setattr(rows, "_TILE_RANGE", (m, m))
     monkeypatch.setattr(rows, "TILE_ROWS", m)
@@ -144,7 +153,7 @@ def test_a_run_in_tiles_gives_the_bits_of_one_pass(monkeypatch):
         tiled = smojax.simulate_batch(pb, c)
     finally:
         smojax.engine.simulate._cached.cache_clear()
-    for a, b in zip(jax.tree_util.tree_leaves(tiled), jax.tree_util.tree_leaves(one)):
+    for a, b in zip(jax.tree_util.tree_leaves(tiled), one, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
 
 
@@ -223,15 +232,18 @@ def _spread_s1(n: int, dtype: str, horizon: float = 0.05):
 
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
-def test_a_batch_of_one_row_gives_the_bits_of_a_batch_of_many(dtype):
-    """130 settings run in three rows; 64 and 24 of them, in another order, in one row: every
+def test_a_batch_of_one_row_gives_the_bits_of_a_batch_of_many(dtype, s1_rows):
+    """133 settings run in three rows; 64 and 24 of them, in another order, in one row: every
     result the same bits."""
     from smojax.engine import simulate
 
-    pb, c = _spread_s1(130, dtype)
-    simulate._cached.cache_clear()
-    fn = smojax.compile(c, batched=True)
-    many = jax.tree_util.tree_leaves(fn(pb))
+    if dtype == "float64":
+        pb, c, fn, many = s1_rows
+    else:
+        pb, c = _spread_s1(len(s1_rows[0].init.q0), dtype)
+        simulate._cached.cache_clear()
+        fn = smojax.compile(c, batched=True)
+        many = jax.tree_util.tree_leaves(fn(pb))
     for idx in (np.arange(129, 65, -1), np.arange(0, 130, 5)[:24]):
         one = jax.tree_util.tree_leaves(fn(jax.tree_util.tree_map(lambda x: x[idx], pb)))
         for a, b in zip(one, many, strict=True):
@@ -290,14 +302,13 @@ def test_the_loop_of_a_small_batch_holds_no_array_over_512_bytes(n, dtype, row):
     assert not big, big
 
 
-def test_a_batch_of_eight_rows_runs_in_nine():
+def test_a_batch_of_eight_rows_runs_in_nine(s1_rows):
     """512 settings in float64: eight rows' arrays would be 4096 bytes each, so the loop runs
-    nine rows (rows.spread), and a setting's results are those of a batch of one row."""
-    from smojax.engine import simulate
-
+    nine rows (rows.spread), and a setting's results are those of a batch of one row (the
+    program of 64 settings that the one-row test compiles)."""
     pb, c = _spread_s1(512, "float64")
-    simulate._cached.cache_clear()
-    fn = smojax.compile(c, batched=True)
+    fn = s1_rows[2]
+    assert c == s1_rows[1]
     shapes = _loop_arrays(fn.lower(pb).compile().as_text())
     assert "f64[9,64]" in shapes and "f64[8,64]" not in shapes
     idx = np.arange(3, 512, 8)  # 64 of them, one row
