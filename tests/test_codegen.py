@@ -61,7 +61,10 @@ def test_codegen_is_checked_before_compiling():
 def test_compiler_options_per_codegen_and_engine():
     assert codegen.compiler_options("xla") is None
     on_cpu = jax.default_backend() == "cpu"
-    assert codegen.compiler_options("reproducible") == ({"xla_cpu_use_fusion_emitters": False} if on_cpu else None)
+    # the loop emitters where this jaxlib has them (0.10), else XLA's defaults and chunks (tests/test_chunks.py)
+    emitters = on_cpu and codegen.loop_emitters()
+    assert codegen.compiler_options("reproducible") == ({"xla_cpu_use_fusion_emitters": False} if emitters else None)
+    assert codegen.in_fixed_chunks("reproducible", "reference") == (on_cpu and not emitters)
     # the component form keeps the fusion emitters and gets its reproducibility from rows of one width
     assert codegen.compiler_options("reproducible", "components") is None
     assert codegen.in_fixed_rows("reproducible", "components") == on_cpu

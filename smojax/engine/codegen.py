@@ -25,8 +25,10 @@ in a way that depends on the step's form (``engine``):
   would keep from being vectorised (docs/performance.md, "Rows of one width").
 
 ``codegen = "xla"`` keeps XLA's defaults (one batch axis, XLA's functions) and makes no
-bit-for-bit claim. Off the CPU, and on a jaxlib that does not know the option, the
-programs are compiled with XLA's defaults.
+bit-for-bit claim. Off the CPU, the programs are compiled with XLA's defaults. On a jaxlib
+without the loop emitters (0.11 and later) the default engine is compiled with XLA's defaults
+too, and its batched programs run their batches in chunks of one fixed size instead
+(:func:`in_fixed_chunks`, :mod:`smojax.engine.chunks`), which gives the same guarantee.
 
 The options are per program (``jax.jit(..., compiler_options=...)``): nothing here changes
 JAX's or XLA's process-wide configuration.
@@ -54,7 +56,8 @@ def _cpu_accepts(options: tuple) -> bool:
         jax.jit(lambda x: x + 1.0).lower(0.0).compile(compiler_options=dict(options))
     except Exception as e:  # noqa: BLE001 - the option is unknown to this XLA: its message says so
         warnings.warn(f"codegen: this jaxlib does not accept {dict(options)} ({str(e).splitlines()[0][:120]}); "
-                      "compiling with XLA's defaults, so the last bits may depend on the batch size",
+                      "compiling with XLA's defaults, and the default engine's batches in chunks of one size "
+                      "(smojax.engine.chunks) so that a setting's bits do not depend on its batch",
                       stacklevel=3)
         return False
     return True
@@ -74,6 +77,21 @@ def in_fixed_rows(codegen: str, engine: str) -> bool:
     return codegen == "reproducible" and engine == "components" and jax.default_backend() == "cpu"
 
 
+def loop_emitters() -> bool:
+    """Whether this jaxlib compiles CPU programs with XLA's element-wise loop emitters (the
+    per-program option of :data:`REPRODUCIBLE_CPU`; jaxlib 0.10 and earlier)."""
+    return _cpu_accepts(tuple(sorted(REPRODUCIBLE_CPU.items())))
+
+
+def in_fixed_chunks(codegen: str, engine: str) -> bool:
+    """Whether ``engine``'s batched programs under ``codegen`` run their batches in chunks of
+    one fixed size (:mod:`smojax.engine.chunks`): the default engine, reproducibly, on a CPU
+    whose jaxlib has no loop emitters (:func:`loop_emitters`)."""
+    _check(codegen, engine)
+    return (codegen == "reproducible" and engine == "reference" and jax.default_backend() == "cpu"
+            and not loop_emitters())
+
+
 def elementary(codegen: str, engine: str = "reference") -> str:
     """The elementary functions ``engine``'s programs are traced with (:mod:`smojax._elementary`)."""
     return "vectorised" if in_fixed_rows(codegen, engine) else "xla"
@@ -89,8 +107,7 @@ def compiler_options(codegen: str, engine: str = "reference") -> dict | None:
     _check(codegen, engine)
     if codegen == "xla" or jax.default_backend() != "cpu" or engine == "components":
         return None
-    key = tuple(sorted(REPRODUCIBLE_CPU.items()))
-    return dict(REPRODUCIBLE_CPU) if _cpu_accepts(key) else None
+    return dict(REPRODUCIBLE_CPU) if loop_emitters() else None
 
 
 def jit(fn: Callable, codegen: str = "reproducible", engine: str = "reference", **kwargs) -> Callable:

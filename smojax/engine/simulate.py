@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from smojax._types import Array, cast_tree, resolve_dtype, strong_floats
-from smojax.engine import axes, codegen, components, rows, runtime, step as reference
+from smojax.engine import axes, chunks, codegen, components, rows, runtime, step as reference
 from smojax.engine._tracing import traced_once, zeros_of
 from smojax.engine.metrics import Metrics, finalize
 from smojax.engine.metrics import init as metrics_init
@@ -345,7 +345,10 @@ def _batch(fn: Callable, cfg: SimConfig, devices: tuple | None = None, in_axes: 
     """``fn`` over a batch: ``vmap``, or in rows where the batch's layout decides bits (:mod:`.rows`),
     in tiles sized for the cores each of the ``devices`` (default: one) has to itself.
     ``in_axes``: per argument, ``0`` (batched), ``None`` (shared) or an :class:`~smojax.engine.axes.Axes`;
-    default every leaf of every argument batched."""
+    default every leaf of every argument batched. The default engine runs in chunks of one size
+    where its code generation needs them for the same guarantee (:mod:`.chunks`)."""
+    if codegen.in_fixed_chunks(cfg.codegen, cfg.engine):
+        return chunks.in_chunks(fn, in_axes=in_axes)
     if not rows.applies(cfg.engine, cfg.codegen):
         if in_axes is None:
             return jax.vmap(fn)
