@@ -48,6 +48,10 @@ def test_in_chunks_equals_vmap(size):
     for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
         assert g.shape == w.shape and g.dtype == w.dtype
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-15, atol=0)
+    # a shared leaf is repeated for every setting: the bits of the batch that repeats it
+    rep = chunks.in_chunks(_one)(x, k, flag, jnp.full(size, s))
+    for g, r in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(rep)):
+        assert np.array_equal(np.asarray(g), np.asarray(r))
 
 
 def test_chunks_are_used_exactly_where_the_loop_emitters_are_missing():

@@ -54,9 +54,11 @@ def in_chunks(fn: Callable, in_axes: tuple | None = None) -> Callable:
 
     Returns:
       ``g(*args)``: every batched leaf carries a leading batch axis of one size B; ``g`` runs
-      ``vmap(fn)`` over each chunk in turn (``lax.map``), the shared leaves as they are, and
-      returns its outputs with a leading axis of B, equal to ``vmap(fn)(*args)`` up to
-      rounding and bit for bit the same for every batch size, place and device count.
+      ``vmap(fn)`` over each chunk in turn (``lax.map``), the shared leaves repeated for every
+      setting (so a batch that shares leaves gives the bits of one that repeats them, and
+      computes on them once per setting, not once per batch), and returns its outputs with a
+      leading axis of B, equal to ``vmap(fn)(*args)`` up to rounding and bit for bit the same
+      for every batch size, place and device count.
     """
 
     @functools.wraps(fn)
@@ -67,16 +69,19 @@ def in_chunks(fn: Callable, in_axes: tuple | None = None) -> Callable:
         per = [x for x, b in zip(leaves, marks) if b]
         shared = [x for x, b in zip(leaves, marks) if not b]
 
-        def one(p_leaves):
-            it_p, it_s = iter(p_leaves), iter(shared)
-            return fn(*jax.tree_util.tree_unflatten(treedef, [next(it_p) if b else next(it_s) for b in marks]))
-
         size = per[0].shape[0]
         n = n_chunks(size)
         pad = n * WIDTH - size
         padded = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x for x in per]
-        tiled = [x.reshape((n, WIDTH) + x.shape[1:]) for x in padded]
-        out = jax.lax.map(jax.vmap(one), tiled)
+        # shared leaves repeated for every setting of the chunk: computed on once per chunk, XLA
+        # fuses them otherwise in a batch of one chunk (no loop) than in a loop over several
+        it_p, it_s = iter(padded), iter(shared)
+        full = [next(it_p) if b else jnp.broadcast_to(next(it_s), (n * WIDTH,) + jnp.shape(x))
+                for x, b in zip(leaves, marks)]
+        tiled = [x.reshape((n, WIDTH) + x.shape[1:]) for x in full]
+        out = jax.lax.map(jax.vmap(lambda ls: fn(*jax.tree_util.tree_unflatten(treedef, ls))), tiled)
         return jax.tree_util.tree_map(lambda y: y.reshape((n * WIDTH,) + y.shape[2:])[:size], out)
 
+    name = getattr(fn, "__name__", None) or getattr(getattr(fn, "func", None), "__name__", "batched")
+    batched.__name__ = batched.__qualname__ = name  # a partial's name, as jax.vmap gives it
     return batched
