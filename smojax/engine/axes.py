@@ -93,6 +93,21 @@ def flags(arg, spec) -> list[bool]:
     return list(ax.batched)
 
 
+def split_args(args: tuple, in_axes: tuple | None = None) -> tuple:
+    """The leaves of a batched function's ``args``, split by ``in_axes`` (one entry per
+    argument, as :func:`jax.vmap` takes it; default every leaf batched).
+
+    Returns:
+      ``(leaves, treedef, marks, batched, shared)``: every leaf of ``args`` and their tree,
+      ``marks[i]`` whether leaf ``i`` is batched, and the batched and the shared leaves in order.
+    """
+    specs = in_axes if in_axes is not None else (0,) * len(args)
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    marks = [b for a, s in zip(args, specs) for b in flags(a, s)]
+    return (leaves, treedef, marks, [x for x, b in zip(leaves, marks) if b],
+            [x for x, b in zip(leaves, marks) if not b])
+
+
 def batch_size(params, ax: Axes | None) -> int:
     """The leading size of the batched leaves of ``params`` under ``ax`` (``None``: every leaf batched).
 

@@ -63,11 +63,7 @@ def in_chunks(fn: Callable, in_axes: tuple | None = None) -> Callable:
 
     @functools.wraps(fn)
     def batched(*args):
-        specs = in_axes if in_axes is not None else (0,) * len(args)
-        leaves, treedef = jax.tree_util.tree_flatten(args)
-        marks = [b for a, s in zip(args, specs) for b in axes.flags(a, s)]
-        per = [x for x, b in zip(leaves, marks) if b]
-        shared = [x for x, b in zip(leaves, marks) if not b]
+        leaves, treedef, marks, per, shared = axes.split_args(args, in_axes)
 
         size = per[0].shape[0]
         n = n_chunks(size)

@@ -174,11 +174,7 @@ def in_rows(fn: Callable, threads: int = 1, float_bytes: int = 8, in_axes: tuple
 
     @functools.wraps(fn)
     def batched(*args):
-        specs = in_axes if in_axes is not None else (0,) * len(args)
-        leaves, treedef = jax.tree_util.tree_flatten(args)
-        marks = [b for a, s in zip(args, specs) for b in axes.flags(a, s)]
-        per = [x for x, b in zip(leaves, marks) if b]
-        shared = [x for x, b in zip(leaves, marks) if not b]
+        leaves, treedef, marks, per, shared = axes.split_args(args, in_axes)
 
         def one(p_leaves, s_leaves):
             it_p, it_s = iter(p_leaves), iter(s_leaves)
