@@ -14,9 +14,10 @@ or on the number of devices. A batch is padded with copies of its last setting t
 number of chunks, and the padding dropped again.
 
 The width is a trade (measured under jaxlib 0.12.1, one core, the joint workload, float64):
-chunks of 16 settings run large batches at 0.96-0.98x the speed of one ``vmap`` and a batch of
-two (what :func:`smojax.simulate` runs) at 0.2x; chunks of 64 at 0.98x and 0.04x; of 8, 0.61x
-and 0.36x.
+chunks of 16 settings run batches of 64 and 1024 at 0.95-0.97x the speed of one ``vmap`` and a
+batch of two (what :func:`smojax.simulate` runs) at 0.2x; chunks of 64 at 0.98x and 0.04x; of 8,
+0.61-0.63x and 0.36x. Under 0.12.1 a run in time segments still differs from the same run in one
+call (docs/performance.md, "The default engine's batches in chunks").
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from smojax.engine import axes
+from smojax.engine import axes, rows  # rows: the same padded layout, (chunks, WIDTH, ...)
 
 WIDTH = 16  # settings per chunk, in every batch
 
@@ -67,16 +68,13 @@ def in_chunks(fn: Callable, in_axes: tuple | None = None) -> Callable:
 
         size = per[0].shape[0]
         n = n_chunks(size)
-        pad = n * WIDTH - size
-        padded = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x for x in per]
-        # shared leaves repeated for every setting of the chunk: computed on once per chunk, XLA
-        # fuses them otherwise in a batch of one chunk (no loop) than in a loop over several
-        it_p, it_s = iter(padded), iter(shared)
-        full = [next(it_p) if b else jnp.broadcast_to(next(it_s), (n * WIDTH,) + jnp.shape(x))
-                for x, b in zip(leaves, marks)]
-        tiled = [x.reshape((n, WIDTH) + x.shape[1:]) for x in full]
+        # The shared leaves are repeated for every setting: computed on once for the batch, XLA
+        # fused them otherwise in a batch of one chunk (no loop) than in a loop over several.
+        it_p, it_s = iter(per), iter(shared)
+        tiled = [rows._to_rows(next(it_p), size, n, WIDTH) if b
+                 else jnp.broadcast_to(next(it_s), (n, WIDTH) + jnp.shape(x)) for x, b in zip(leaves, marks)]
         out = jax.lax.map(jax.vmap(lambda ls: fn(*jax.tree_util.tree_unflatten(treedef, ls))), tiled)
-        return jax.tree_util.tree_map(lambda y: y.reshape((n * WIDTH,) + y.shape[2:])[:size], out)
+        return jax.tree_util.tree_map(lambda y: rows._from_rows(y, size), out)
 
     name = getattr(fn, "__name__", None) or getattr(getattr(fn, "func", None), "__name__", "batched")
     batched.__name__ = batched.__qualname__ = name  # a partial's name, as jax.vmap gives it

@@ -28,7 +28,9 @@ in a way that depends on the step's form (``engine``):
 bit-for-bit claim. Off the CPU, the programs are compiled with XLA's defaults. On a jaxlib
 without the loop emitters (0.11 and later) the default engine is compiled with XLA's defaults
 too, and its batched programs run their batches in chunks of one fixed size instead
-(:func:`in_fixed_chunks`, :mod:`smojax.engine.chunks`), which gives the same guarantee.
+(:func:`in_fixed_chunks`, :mod:`smojax.engine.chunks`): a setting's bits then do not depend
+on the batch size, place or device count (measured under 0.12.1; a run in time segments still
+differs there from the same run in one call).
 
 The options are per program (``jax.jit(..., compiler_options=...)``): nothing here changes
 JAX's or XLA's process-wide configuration.
