@@ -275,7 +275,8 @@ def test_region_map_marks_non_ok_settings(tmp_path):
 @pytest.mark.parametrize("progress", [False, True])
 def test_a_sweep_compiles_each_program_once(tmp_path, progress):
     """Every chunk has the same shapes, so the sweep compiles its run (or, with the progress
-    bar, its three segment programs) once."""
+    bar, its three segment programs) once. Where the default engine runs in chunks (a jaxlib
+    without the loop emitters) every chunk runs in segments, progress or not."""
     import logging
 
     import jax
@@ -299,7 +300,8 @@ def test_a_sweep_compiles_each_program_once(tmp_path, progress):
         logging.getLogger("jax").removeHandler(handler)
     assert not man["missing"] and os.path.isdir(tmp_path / "o" / "results.zarr")
     programs = sorted(s for s in seen if s in ("run", "start", "advance", "finish"))
-    assert programs == (["advance", "finish", "start"] if progress else ["run"]), seen
+    segmented = progress or executor._always_segmented(plan.config_for(sw, 0))
+    assert programs == (["advance", "finish", "start"] if segmented else ["run"]), seen
 
 
 def test_a_failure_writing_the_results_store_is_raised(tmp_path, monkeypatch):

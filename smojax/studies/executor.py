@@ -19,7 +19,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from smojax.engine import axes
+from smojax.engine import axes, codegen
 from smojax.engine.params import Params
 from smojax.engine.simulate import compile as compile_run
 from smojax.engine.simulate import compile_segmented, device_batch_size, shard
@@ -60,6 +60,21 @@ def _on_devices(batch: Params, dtype, in_axes=0) -> tuple[Params, tuple]:
     return shard(_shared(batch, in_axes), devices, in_axes), (devices if len(devices) > 1 else None)
 
 
+def _always_segmented(cfg) -> bool:
+    """Whether a chunk runs in time segments without a progress callback too.
+
+    Where the default engine's batches run in chunks of one size (a jaxlib without XLA's loop
+    emitters, :func:`smojax.engine.codegen.in_fixed_chunks`), XLA compiles a run in one call and
+    the same run in segments to programs whose last bits differ (under jaxlib 0.12.1 its fusion
+    emitters contract multiply-adds per fusion, and the fusions differ with what the program
+    holds: S1's task positions 1e-16 apart after one step, 1e-5 relative after 2000). Every
+    chunk is then segmented, so that its results do not depend on whether progress is shown,
+    nor on the executor (a Dask worker reports progress). Under the loop emitters both forms
+    give the same bits, and a chunk without progress runs in one call.
+    """
+    return codegen.in_fixed_chunks(cfg.codegen, cfg.engine)
+
+
 def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, config=None,
               keep: tuple[str, ...] | None = None,
               on_progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
@@ -81,12 +96,13 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
     padded = np.concatenate([rows, np.full(chunk_size - n, rows[-1], dtype=rows.dtype)])
     in_axes = param_axes(sw)  # the leaves no axis varies: shared, computed once per step for the batch
     batch, devices = _on_devices(build_batch(sw, padded), np.dtype(cfg.dtype), in_axes)
-    if on_progress is not None and cfg.save_every is None:
+    if (on_progress is not None or _always_segmented(cfg)) and cfg.save_every is None:
         seg = compile_segmented(cfg, batched=True, devices=devices, in_axes=in_axes)
         carry = seg.start(batch)
         for _ in range(seg.n_segments):
             carry = jax.block_until_ready(seg.advance(batch, carry))
-            on_progress(n / seg.n_segments)
+            if on_progress is not None:
+                on_progress(n / seg.n_segments)
         res = seg.finish(carry)
     else:
         res = compile_run(cfg, batched=True, devices=devices, in_axes=in_axes)(batch)
