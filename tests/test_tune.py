@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from smojax import scenario, set_leaf
+from smojax.engine import codegen
 from smojax.engine.gradients import Trainable, apply, initial_u, make_loss, optimise, value_and_grad
 
 SMOOTH = {"iae_task_mm_s": 1.0, "t_out_smooth_s": 10.0, "tv_smooth_Nm": 1e-4}
@@ -125,12 +126,17 @@ def test_optimise_reduces_the_objective():
 def test_component_form_gradient_equals_finite_differences_and_the_reference(mode, three):
     # the component form differentiates through its materialisation conditionals (reverse
     # mode: slow, for the suite's time budget); on the same problem as the default engine's
-    # check, its gradient must equal the reference's to 1e-8, which equals central differences
+    # check, its gradient must equal the reference's to 1e-8, which equals central differences.
+    # Under XLA's loop emitters the two gradients agree to 1e-12-4e-12 relative (jaxlib 0.10.2,
+    # forward mode); without them (jaxlib 0.12.1) XLA contracts multiply-adds per fusion, in
+    # neither form the same way, and the chattering torque amplifies that to 6e-8-2.1e-7: 1e-6
+    # there, still well inside both gradients' 1e-4 agreement with central differences
+    rtol = 1e-8 if codegen.loop_emitters() else 1e-6
     u, fd, grads = three
     p, cfg = _problem(engine="components")
     loss = jax.jit(make_loss(p, cfg, THREE, SMOOTH))
     val, g = jax.jit(lambda v: value_and_grad(loss, v, mode))(jnp.asarray(u))
     assert np.all(np.isfinite(np.asarray(g)))
     assert float(val) == pytest.approx(grads[mode][0], rel=1e-10)
-    np.testing.assert_allclose(np.asarray(g), grads[mode][1], rtol=1e-8)
+    np.testing.assert_allclose(np.asarray(g), grads[mode][1], rtol=rtol)
     _assert_equal_to_fd(fd, {f"components {mode}": (float(val), np.asarray(g))})
