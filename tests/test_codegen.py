@@ -71,16 +71,27 @@ def test_compiler_options_per_codegen_and_engine():
     assert not codegen.in_fixed_rows("xla", "components")
 
 
-def test_an_option_this_xla_does_not_know_falls_back_with_a_warning(monkeypatch):
+def test_an_option_this_xla_does_not_know_falls_back_silently(monkeypatch):
+    # as the loop emitters' option under jaxlib 0.11 and later, where the chunks are the supported path
     monkeypatch.setattr(codegen, "REPRODUCIBLE_CPU", {"xla_cpu_no_such_option_for_smojax": True})
+    codegen._cpu_accepts.cache_clear()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert codegen.compiler_options("reproducible") is None
+            assert not codegen.loop_emitters()
+            assert float(codegen.jit(lambda x: 2.0 * x)(1.5)) == 3.0
+    finally:
+        codegen._cpu_accepts.cache_clear()
+
+
+def test_an_option_xla_fails_on_otherwise_falls_back_with_a_warning(monkeypatch):
+    # an option XLA knows but cannot compile with: the fallback is taken, and what XLA said quoted
+    monkeypatch.setattr(codegen, "REPRODUCIBLE_CPU", {"xla_cpu_enable_fast_min_max": "not a bool"})
     codegen._cpu_accepts.cache_clear()
     try:
         with pytest.warns(UserWarning, match="does not accept"):
             assert codegen.compiler_options("reproducible") is None
-        f = codegen.jit(lambda x: 2.0 * x)
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert float(f(1.5)) == 3.0
     finally:
         codegen._cpu_accepts.cache_clear()
 

@@ -29,8 +29,10 @@ bit-for-bit claim. Off the CPU, the programs are compiled with XLA's defaults. O
 without the loop emitters (0.11 and later) the default engine is compiled with XLA's defaults
 too, and its batched programs run their batches in chunks of one fixed size instead
 (:func:`in_fixed_chunks`, :mod:`smojax.engine.chunks`): a setting's bits then do not depend
-on the batch size, place or device count (measured under 0.12.1; a run in time segments still
-differs there from the same run in one call).
+on the batch size, place or device count (the suite under 0.11.2 and 0.12.1). A run in time
+segments still differs there from the same run in one call, so a sweep runs every chunk in
+segments there (:mod:`smojax.studies.executor`). This fallback is silent: it is the supported
+path on such a jaxlib, and :func:`loop_emitters` says which one a process has.
 
 The options are per program (``jax.jit(..., compiler_options=...)``): nothing here changes
 JAX's or XLA's process-wide configuration.
@@ -53,14 +55,20 @@ REPRODUCIBLE_CPU = {"xla_cpu_use_fusion_emitters": False}
 
 @functools.lru_cache(maxsize=None)
 def _cpu_accepts(options: tuple) -> bool:
-    """Whether this jaxlib compiles a CPU program with ``options`` (tried once per process)."""
+    """Whether this jaxlib compiles a CPU program with ``options`` (tried once per process).
+
+    An option this XLA does not know ("No such compile option", as jaxlib 0.11 and later say of
+    the loop emitters') is refused silently: the chunks are the supported path there. Any other
+    failure is refused with a warning that quotes it.
+    """
     try:
         jax.jit(lambda x: x + 1.0).lower(0.0).compile(compiler_options=dict(options))
-    except Exception as e:  # noqa: BLE001 - the option is unknown to this XLA: its message says so
-        warnings.warn(f"codegen: this jaxlib does not accept {dict(options)} ({str(e).splitlines()[0][:120]}); "
-                      "compiling with XLA's defaults, and the default engine's batches in chunks of one size "
-                      "(smojax.engine.chunks) so that a setting's bits do not depend on its batch",
-                      stacklevel=3)
+    except Exception as e:  # noqa: BLE001 - what XLA says is quoted, whatever its type
+        if "No such compile option" not in str(e):
+            warnings.warn(f"codegen: this jaxlib does not accept {dict(options)} ({str(e).splitlines()[0][:120]}); "
+                          "compiling with XLA's defaults, and the default engine's batches in chunks of one size "
+                          "(smojax.engine.chunks) so that a setting's bits do not depend on its batch",
+                          stacklevel=3)
         return False
     return True
 
