@@ -16,8 +16,10 @@ number of chunks, and the padding dropped again.
 The width is a trade (measured under jaxlib 0.12.1, one core, the joint workload, float64):
 chunks of 16 settings run batches of 64 and 1024 at 0.95-0.97x the speed of one ``vmap`` and a
 batch of two (what :func:`smojax.simulate` runs) at 0.2x; chunks of 64 at 0.98x and 0.04x; of 8,
-0.61-0.63x and 0.36x. Under 0.12.1 a run in time segments still differs from the same run in one
-call (docs/performance.md, "The default engine's batches in chunks").
+0.61-0.63x and 0.36x. A run in time segments still differs from the same run in one call there
+(the fusions of the two programs differ, and with them which multiply-adds are contracted), so a
+sweep runs every chunk in segments on such a jaxlib (docs/performance.md, "A run in segments and
+in one call, under 0.11 and 0.12").
 """
 
 from __future__ import annotations
