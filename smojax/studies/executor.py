@@ -87,7 +87,8 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
         accumulated (``SimConfig.metrics``).
       on_progress: called with the settings' worth of simulated time done after each time
         segment (the run is then cut into segments, with the same results); a run with
-        trajectories runs in one piece.
+        trajectories runs in one piece. Where :func:`_always_segmented` holds, the run is cut
+        into segments without a callback too.
     """
     n = len(rows)
     keep = tuple(keep or sw.spec.keep)
@@ -100,8 +101,9 @@ def run_chunk(sw: Sweep, rows: np.ndarray, chunk_size: int, combo: int = 0, conf
         seg = compile_segmented(cfg, batched=True, devices=devices, in_axes=in_axes)
         carry = seg.start(batch)
         for _ in range(seg.n_segments):
-            carry = jax.block_until_ready(seg.advance(batch, carry))
-            if on_progress is not None:
+            carry = seg.advance(batch, carry)
+            if on_progress is not None:  # waited for only to be reported; otherwise dispatched ahead
+                jax.block_until_ready(carry)
                 on_progress(n / seg.n_segments)
         res = seg.finish(carry)
     else:
