@@ -33,9 +33,10 @@ first variant):
 * ``optlevel``: XLA's backend (LLVM) optimisation levels 3 to 0: compile time and rate;
 * ``simulate``: ``simulate``'s eager per-leaf batch of two against two small jitted helpers;
 * ``outputs``: a loop whose carry is 64 scalar leaves per setting, each updated from three
-  others, written as 64 arrays (one kernel each) and as eight stacks of eight (one kernel per
+  others, written as 64 arrays (one kernel each), as eight stacks of eight (one kernel per
   stack: XLA's CPU backend fuses a concatenation of at most eight operands), on batched arrays
-  and in per-setting code under ``vmap``; timings and whether the results agree bit for bit;
+  and in per-setting code under ``vmap``, and as 32 complex arrays that each hold two leaves
+  (one kernel per pair); timings and whether the results agree bit for bit;
 * ``tiles``: B = 8192 in the component form in one pass and in tiles of rows (S1 and the joint
   workload, f64 and f32; on all devices of the process, sharded, when ``XLA_FLAGS`` gives
   several), and S1's rate in one pass against the batch size;
@@ -303,16 +304,25 @@ def part_outputs(rounds):
         return lax.scan(lambda g, _: (_grouped(_coupled([a[r] for a in g for r in range(8)])), None), g0, None,
                         length=steps)[0]
 
+    def pairs(z0):  # 32 complex leaves, each holding two real ones (real and imaginary part: exact)
+        def body(z, _):
+            new = _coupled([part for c in z for part in (lax.real(c), lax.imag(c))])
+            return tuple(lax.complex(new[i], new[i + 1]) for i in range(0, _LEAVES, 2)), None
+        return lax.scan(body, z0, None, length=steps)[0]
+
     for b in (64, 1024):
         x = jnp.asarray(np.random.default_rng(0).uniform(-1.0, 1.0, (_LEAVES, b)))
         args = {"64 arrays": (tuple(x), separate, False), "8 stacks of 8": (tuple(x.reshape(8, 8, b)), groups, False),
-                "8 stacks of 8, per setting under vmap": (tuple(g.T for g in x.reshape(8, 8, b)), groups, True)}
+                "8 stacks of 8, per setting under vmap": (tuple(g.T for g in x.reshape(8, 8, b)), groups, True),
+                "32 complex pairs": (tuple(lax.complex(x[i], x[i + 1]) for i in range(0, _LEAVES, 2)), pairs, False)}
         fns, outs = {}, {}
         for name, (a, f, per_setting) in args.items():
             fn = jax.vmap(f) if per_setting else f
             fns[name] = jax.jit(fn).lower(a).compile(compiler_options=REPRO)
             out = jax.block_until_ready(fns[name](a))
             flat = np.stack([np.asarray(v) for v in out])  # (8 or 64, ...) or per setting (8, B, 8)
+            if np.iscomplexobj(flat):  # (32, B) complex -> (64, B): real and imaginary parts interleaved
+                flat = np.stack([flat.real, flat.imag], axis=1)
             outs[name] = flat.transpose(0, 2, 1).reshape(_LEAVES, b) if per_setting else flat.reshape(_LEAVES, b)
         bound = {name: functools.partial(f, args[name][0]) for name, f in fns.items()}
         best = _race(bound, (), b * steps, rounds)
