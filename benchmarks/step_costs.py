@@ -47,12 +47,15 @@ first variant):
   ``[metrics] keep``, dt = 2 ms) and the joint workload with its initial state batched, both step
   forms, B = 64 / 2560 / 8192, as smojax compiles them (rows, tiles); and whether the two agree
   to rounding;
+* ``bookkeeping``: sweep_10k's step (S1 with its eight metrics, its two axes batched and the rest
+  shared, as a sweep compiles it) with and without its metric accumulator and its status stage,
+  at B = 64 and 2560 (a device's share of one of its chunks);
 * ``logs``: the component step with its powers' float64 logarithms held in kernels of their own
   against left inside their powers' kernels, B = 64 to 2048 (S1 as sweep_10k runs it and the
   joint workload), as smojax compiles them (rows), and whether the two give the same bits.
 
 Every part but ``segments`` and ``devices`` runs on one host device (unless ``XLA_FLAGS`` says otherwise).
-The parts other than ``kinds``, ``tiles``, ``segments``, ``devices``, ``shared`` and ``logs`` compile the step on one
+The parts other than ``kinds``, ``tiles``, ``segments``, ``devices``, ``shared``, ``logs`` and ``bookkeeping`` compile the step on one
 batch axis (``jit(vmap(run))``) with the options they name, not in the engine's rows.
 """
 
@@ -60,6 +63,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import functools
 import os
 import sys
@@ -337,8 +341,6 @@ SWEEP_10K_KEEP = ("t_settle_s", "eps_ss_mm", "eps_d_mm", "eps_peak_mm", "iae_tas
 def part_metrics(rounds):
     """All metrics against ``SimConfig.metrics`` = sweep_10k's keep and = the settling time alone, on
     sweep_10k's step (S1, task SMOBC, dt = 2 ms) and on the joint workload, both step forms."""
-    import dataclasses
-
     sel = {"all metrics": None, "sweep_10k keep": SWEEP_10K_KEEP, "t_settle_s only": ("t_settle_s",)}
     for engine in ("components", "reference"):
         for work in ("s1", "joint"):
@@ -664,10 +666,40 @@ def part_logs(rounds):
                    f"bits {'the same' if same else 'differ'})", best)
 
 
+def part_bookkeeping(rounds):
+    """sweep_10k's step as a sweep compiles it (S1, task SMOBC, dt = 2 ms, its eight metrics,
+    ``task.k4c`` and ``task.k5`` batched, every other leaf shared; rows, tiles) with and without
+    its metric accumulator and its status stage (``components.make_step``'s ``without``, as
+    ``benchmarks/bookkeeping.py`` measures the joint workload): what sweep_10k's run would gain
+    without its bookkeeping."""
+    from smojax.engine import components
+
+    eng = sim._ENGINES["components"]
+    variants = {"step": (), "without metrics": ("metrics",), "without status": ("status",),
+                "without both": ("metrics", "status")}
+    for b in (64, 2560):
+        n = int(min(1000, max(100, 4e6 // b)))
+        p, c = scenario("s1", horizon=n * 2e-3, dt=2e-3, metrics=SWEEP_10K_KEEP, engine="components",
+                        plant_errors=False, saturation=False)  # as the sweep file compiles them out
+        axes, _, shared = _swept_batch(p, ("task.k4c", "task.k5"), b)
+        fns = {}
+        try:
+            for name, without in variants.items():
+                sim._ENGINES["components"] = eng._replace(
+                    make_step=functools.partial(components.make_step, without=without))
+                sim._cached.cache_clear()
+                fns[name] = sim.compile(c, True, in_axes=axes)
+                jax.block_until_ready(fns[name](shared))  # compiled now, with this variant's step
+        finally:
+            sim._ENGINES["components"] = eng
+            sim._cached.cache_clear()
+        _print(f"bookkeeping, sweep_10k's step (s1), float64 B={b}", _race(fns, (shared,), b * n, rounds))
+
+
 PARTS = {"costs": part_costs, "elementary": part_elementary, "kinds": part_kinds, "options": part_options, "rates": part_rates,
          "bits": part_bits, "segments": part_segments, "outputs": part_outputs, "metrics": part_metrics, "devices": part_devices,
          "build": part_build, "optlevel": part_optlevel, "simulate": part_simulate, "tiles": part_tiles,
-         "shared": part_shared, "logs": part_logs}
+         "shared": part_shared, "logs": part_logs, "bookkeeping": part_bookkeeping}
 
 
 def main():
